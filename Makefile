@@ -1,0 +1,25 @@
+# Every target works on a fresh machine with only python3: the venv is created on first use.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+
+.PHONY: test demo lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+demo: $(STAMP)
+	$(BIN)/python studies/demo.py --out out/demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check jaxsmc tests studies notebooks
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,63 @@
+"""Figures (matplotlib only, imported lazily so `import jaxsmc` stays light and headless-safe)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["plot_trajectory", "new_figure", "save"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float = 2.2, **kw):
+    plt = _plt()
+    fig, axes = plt.subplots(rows, cols, figsize=(width, row_height * rows + 0.6), squeeze=False,
+                             sharex=kw.pop("sharex", True), **kw)
+    return fig, axes
+
+
+def save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    _plt().close(fig)
+    return path
+
+
+
+
+def plot_trajectory(tr, path, title: str | None = None) -> Path:
+    """States, tracking errors and inputs of one run against time."""
+    sc = tr.scenario
+    names = sc.plant.state_names or tuple(f"x{i}" for i in range(tr.x.shape[1]))
+    enames = sc.plant.error_names or tuple(f"e{i}" for i in range(tr.e.shape[1]))
+    fig, axes = new_figure(3, 1, row_height=2.4)
+    ax = axes[0, 0]
+    for i, n in enumerate(names):
+        ax.plot(tr.t, tr.x[:, i], label=n, lw=1)
+    ax.set_ylabel("state")
+    ax.legend(ncol=4, fontsize=7, loc="upper right")
+    ax = axes[1, 0]
+    for i, n in enumerate(enames):
+        ax.plot(tr.t, tr.e[:, i], label=n, lw=1)
+    ax.set_ylabel("tracking error")
+    ax.legend(ncol=4, fontsize=7, loc="upper right")
+    ax = axes[2, 0]
+    for i in range(tr.u.shape[1]):
+        ax.step(tr.t, tr.u[:, i], where="post", label=f"u{i + 1}", lw=1)
+    ax.set_ylabel("input u")
+    ax.set_xlabel("time [s]")
+    ax.legend(ncol=4, fontsize=7, loc="upper right")
+    for a in axes[:, 0]:
+        a.grid(alpha=0.3)
+    fig.suptitle(title or f"{sc.name} / {sc.controller.name}"
+                 + (f" (diverged at step {tr.fail_step})" if tr.failed else ""))
+    return save(fig, path)

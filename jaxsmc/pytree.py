@@ -1,0 +1,120 @@
+"""Frozen dataclasses registered as JAX pytrees, and the validation helpers they share.
+
+Array-valued fields are pytree leaves (they vmap, differentiate and shard); fields declared with
+``static_field`` are part of the tree structure (hashable settings such as rule counts or names).
+Validation is explicit (``validate()``), never in ``__init__``: JAX rebuilds these objects with
+tracers inside ``jit``/``vmap``, where a value check cannot run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+__all__ = [
+    "pytree_dataclass",
+    "static_field",
+    "check_positive",
+    "check_nonnegative",
+    "check_finite",
+    "check_shape",
+    "check_choice",
+]
+
+
+def static_field(default: Any = dataclasses.MISSING, **kwargs) -> Any:
+    """A dataclass field that is static (part of the treedef, not a leaf)."""
+    metadata = {"static": True, **kwargs.pop("metadata", {})}
+    if default is dataclasses.MISSING:
+        return dataclasses.field(metadata=metadata, **kwargs)
+    return dataclasses.field(default=default, metadata=metadata, **kwargs)
+
+
+def pytree_dataclass(cls):
+    """Make ``cls`` a frozen dataclass and register it as a pytree.
+
+    Adds ``replace(**changes)`` and a default ``validate()`` that checks every leaf is finite.
+    """
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    data = [f.name for f in fields if not f.metadata.get("static", False)]
+    meta = [f.name for f in fields if f.metadata.get("static", False)]
+    jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
+
+    def replace(self, **changes):
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ValueError(
+                f"{type(self).__name__} has no field {unknown[0]!r}; fields are {sorted(names)}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    cls.replace = replace
+    if "validate" not in cls.__dict__:
+
+        def validate(self):
+            for f in data:
+                check_finite(f"{type(self).__name__}.{f}", getattr(self, f))
+            return self
+
+        cls.validate = validate
+    return cls
+
+
+def _concrete(value):
+    """Return a NumPy view of ``value``, or None when it is traced (checks skip tracers)."""
+    if isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _show(arr) -> str:
+    arr = np.asarray(arr)
+    return repr(arr.item()) if arr.size == 1 else np.array2string(arr, threshold=8)
+
+
+def check_finite(name: str, value) -> None:
+    """Every numeric leaf of ``value`` (an array or a pytree of arrays) is finite."""
+    for path, leaf in jax.tree_util.tree_flatten_with_path(value)[0]:
+        arr = _concrete(leaf)
+        if arr is not None and arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}{jax.tree_util.keystr(path)} must be finite, got {_show(arr)}")
+
+
+def check_positive(name: str, value) -> None:
+    check_finite(name, value)
+    arr = _concrete(value)
+    if arr is not None and not np.all(arr > 0):
+        raise ValueError(f"{name} must be > 0, got {_show(arr)}")
+
+
+def check_nonnegative(name: str, value) -> None:
+    check_finite(name, value)
+    arr = _concrete(value)
+    if arr is not None and not np.all(arr >= 0):
+        raise ValueError(f"{name} must be >= 0, got {_show(arr)}")
+
+
+def check_shape(name: str, value, shape: tuple[int, ...]) -> None:
+    arr = _concrete(value)
+    if arr is not None and arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got shape {arr.shape}")
+
+
+def check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; choose one of {sorted(choices)}")
+
+
+def is_close_multiple(a: float, b: float) -> bool:
+    """True when ``a`` is an integer multiple of ``b`` up to rounding."""
+    k = round(a / b)
+    return k >= 1 and math.isclose(k * b, a, rel_tol=1e-9, abs_tol=1e-12)

@@ -1,0 +1,69 @@
+"""Batched rollouts: ``vmap`` over Monte-Carlo samples, sharded over every local device.
+
+Sample i is drawn from ``fold_in(key, i)``, so it depends on nothing but the key and its index: the
+same whether it runs alone, in a batch of any size, in any chunk or on any device.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxsmc.metrics import DEFAULT_METRICS
+from jaxsmc.sim.rollout import rollout
+from jaxsmc.sim.scenario import Scenario
+
+__all__ = ["draw", "batch_rollout", "run_batch"]
+
+
+def draw(sc: Scenario, sampler, key, index) -> Scenario:
+    """Sample ``index`` of the dispersion ``sampler`` around the nominal ``sc``."""
+    return sampler(jax.random.fold_in(key, index), sc)
+
+
+def _one(sc, sampler, key, index, metrics, log_every):
+    s = draw(sc, sampler, key, index)
+    res = rollout(s, metrics=metrics, log_every=log_every)
+    return res, {"params": s.params, "x0": s.x0}
+
+
+@partial(jax.jit, static_argnames=("sampler", "metrics", "log_every"))
+def batch_rollout(sc, sampler, key, indices, metrics=DEFAULT_METRICS, log_every=None):
+    """Rollouts of samples ``indices`` (int array) -> (batched RolloutResult, sampled inputs)."""
+    return jax.vmap(lambda i: _one(sc, sampler, key, i, metrics, log_every))(indices)
+
+
+@partial(jax.jit, static_argnames=("sampler", "metrics", "log_every"))
+def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=DEFAULT_METRICS, log_every=None):
+    """Every gain set (leading axis of ``gains``) on the same samples: results are (n_gains, n, ...)."""
+
+    def per_gains(g):
+        return jax.vmap(lambda i: _one(sc.replace(gains=g), sampler, key, i, metrics, log_every))(
+            indices
+        )
+
+    return jax.vmap(per_gains)(gains)
+
+
+def run_batch(sc, sampler, key, indices, metrics=DEFAULT_METRICS, log_every=None, devices=None):
+    """``batch_rollout`` sharded over ``devices`` (default: all local ones); host NumPy results.
+
+    The batch is padded to a multiple of the device count (padding repeats the last index and is
+    dropped), so any batch size runs on any number of devices.
+    """
+    devices = list(devices if devices is not None else jax.local_devices())
+    indices = np.asarray(indices, dtype=np.int32)
+    n = indices.shape[0]
+    pad = (-n) % len(devices)
+    padded = np.concatenate([indices, np.repeat(indices[-1:], pad)]) if pad else indices
+    if len(devices) > 1:
+        mesh = Mesh(np.array(devices), ("batch",))
+        idx = jax.device_put(jnp.asarray(padded), NamedSharding(mesh, PartitionSpec("batch")))
+    else:
+        idx = jax.device_put(jnp.asarray(padded), devices[0])
+    res, inputs = batch_rollout(sc, sampler, key, idx, metrics=metrics, log_every=log_every)
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], (res, inputs))

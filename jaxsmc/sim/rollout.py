@@ -1,0 +1,198 @@
+"""One closed-loop rollout as a single ``lax.scan``.
+
+Time grid t_k = k·dt. Every ``steps_per_control`` steps the controller samples y = output(x), computes
+u_cmd, the actuator stage turns it into the applied input u, and u is held (zero-order hold) while the
+plant is integrated. Metrics are accumulated in the scan carry (memory O(1) in the horizon); the
+trajectory is logged only when asked, every ``log_every`` steps.
+
+A sample whose state becomes non-finite or leaves ``plant.within_bounds`` is frozen at its last good
+state and its ``fail_step`` records the step that failed (−1: never failed). Its metrics cover only
+the steps before the failure; statistics must count it as a failure, never average it in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmc.metrics import DEFAULT_METRICS, streaming
+from jaxsmc.sim.integrators import INTEGRATOR_FNS
+from jaxsmc.sim.scenario import Scenario
+
+__all__ = ["rollout", "simulate", "RolloutResult", "Trajectory"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutResult:
+    """What a rollout returns (a pytree, so it batches): metrics, final state, failure step, log."""
+
+    metrics: dict
+    x_final: Any
+    fail_step: Any
+    log: dict | None
+
+
+jax.tree_util.register_dataclass(
+    RolloutResult, data_fields=["metrics", "x_final", "fail_step", "log"], meta_fields=[]
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """A logged rollout on the host: ``t`` (n,), ``x`` (n, nx), ``u`` (n, nu), ``e``/``r`` (n, ne),
+    ``s`` (n, ns) sliding variables when the controller exposes them, ``ref`` (pytree of (n, ...)),
+    ``metrics`` (dict of arrays) and ``fail_step`` (−1: no failure). Row j is time j·log_every·dt; the
+    last row is t_final. ``u[j]`` is the input applied from ``t[j]`` on.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    e: np.ndarray
+    r: np.ndarray
+    s: np.ndarray | None
+    ref: Any
+    metrics: dict
+    fail_step: int
+    scenario: Scenario
+
+    @property
+    def failed(self) -> bool:
+        return self.fail_step >= 0
+
+
+def _tree_where(cond, new, old):
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(cond, a, b), new, old)
+
+
+def _command(plant, x, ref, p, e):
+    return plant.command(x, ref, p) if plant.command is not None else jnp.zeros_like(e)
+
+
+def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None) -> RolloutResult:
+    """Simulate ``sc`` once (pure and jittable; ``metrics`` and ``log_every`` are static)."""
+    plant, ctrl = sc.plant, sc.controller
+    step_fn = INTEGRATOR_FNS[sc.integrator]
+    dt, kc = sc.dt, sc.steps_per_control
+    n_steps = sc.n_steps
+    n_ctrl, rem = divmod(n_steps, kc)
+    if rem:
+        raise ValueError(f"t_final/dt = {n_steps} steps is not a multiple of control_dt/dt = {kc}")
+    p, gains, model, rp = sc.params, sc.gains, sc.model, sc.ref_params
+    x0 = jnp.asarray(sc.x0)
+    dtype = x0.dtype
+    acc_fns = streaming(metrics)
+
+    def time(k):
+        return k.astype(dtype) * dt
+
+    t0 = jnp.zeros((), dtype)
+    ref0 = sc.reference(t0, x0, rp)
+    y0 = plant.output(x0, p)
+    cstate0 = ctrl.init(gains, model, t0, y0, ref0)
+    astate0 = plant.actuator_init(p, x0)
+    u_probe, _ = ctrl.step(gains, model, cstate0, t0, y0, ref0, kc * dt)
+    u_probe, _ = plant.actuate(t0, u_probe, astate0, p)
+    e_probe = plant.error(x0, ref0, p)
+    acc0 = acc_fns.init(e_probe.shape[-1], jnp.shape(u_probe)[-1], dtype)
+
+    def integration_step(carry, _):
+        k, x, u, acc, fail = carry
+        t = time(k)
+        ref = sc.reference(t, x, rp)
+        e = plant.error(x, ref, p)
+        acc_new = acc_fns.update(acc, k, t, e, _command(plant, x, ref, p, e), u, dt)
+        x_new = step_fn(plant.dynamics, t, x, u, p, dt)
+        alive = fail < 0
+        ok = jnp.all(jnp.isfinite(x_new)) & plant.within_bounds(x_new, p)
+        fail = jnp.where(alive & ~ok, k, fail)
+        x = jnp.where(alive & ok, x_new, x)
+        acc = _tree_where(alive, acc_new, acc)
+        return (k + 1, x, u, acc, fail), None
+
+    def control_period(carry):
+        k, x, cstate, astate, u, acc, fail = carry
+        t = time(k)
+        y = plant.output(x, p)
+        ref = sc.reference(t, x, rp)
+        u_cmd, cstate_new = ctrl.step(gains, model, cstate, t, y, ref, kc * dt)
+        u_new, astate_new = plant.actuate(t, u_cmd, astate, p)
+        alive = fail < 0
+        cstate = _tree_where(alive, cstate_new, cstate)
+        astate = _tree_where(alive, astate_new, astate)
+        u = jnp.where(alive, u_new, u)
+        (k, x, u, acc, fail), _ = jax.lax.scan(integration_step, (k, x, u, acc, fail), length=kc)
+        return (k, x, cstate, astate, u, acc, fail), None
+
+    carry0 = (jnp.zeros((), jnp.int32), x0, cstate0, astate0, jnp.zeros_like(u_probe), acc0,
+              jnp.full((), -1, jnp.int32))
+
+    log = None
+    if log_every is None:
+        carry, _ = jax.lax.scan(lambda c, _: (control_period(c)[0], None), carry0, length=n_ctrl)
+    else:
+        if log_every % kc or n_steps % log_every:
+            raise ValueError(
+                f"log_every must be a multiple of the control period ({kc} steps) that divides "
+                f"the {n_steps} steps, got {log_every}"
+            )
+        per_block = log_every // kc
+
+        def block(c, _):
+            k, x, cstate = c[0], c[1], c[2]
+            t = time(k)
+            ref = sc.reference(t, x, rp)
+            s = _surface(sc, cstate, t, x, ref)
+            c, _ = control_period(c)
+            # The state at the block start, with the input applied from then on.
+            rec = _record(sc, t, x, c[4], ref, s)
+            if per_block > 1:
+                c, _ = jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c,
+                                    length=per_block - 1)
+            return c, rec
+
+        carry, recs = jax.lax.scan(block, carry0, length=n_steps // log_every)
+        k, x, cstate, _, u, _, _ = carry
+        t_end = time(k)
+        ref = sc.reference(t_end, x, rp)
+        last = _record(sc, t_end, x, u, ref, _surface(sc, cstate, t_end, x, ref))
+        log = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), recs, last)
+    k, x, cstate, _, u, acc, fail = carry
+    return RolloutResult(acc_fns.finalize(acc, n_steps, dt), x, fail, log)
+
+
+def _surface(sc, cstate, t, x, ref):
+    if sc.controller.surface is None:
+        return None
+    y = sc.plant.output(x, sc.params)
+    return sc.controller.surface(sc.gains, sc.model, cstate, t, y, ref)
+
+
+def _record(sc, t, x, u, ref, s):
+    p = sc.plant
+    e = p.error(x, ref, sc.params)
+    rec = {"t": t, "x": x, "u": u, "e": e, "r": _command(p, x, ref, sc.params, e), "ref": ref}
+    if s is not None:
+        rec["s"] = s
+    return rec
+
+
+def simulate(sc: Scenario, log_every: int | None = 1, metrics=DEFAULT_METRICS) -> Trajectory:
+    """Validate and run ``sc`` once on the host; returns the logged ``Trajectory``."""
+    sc.validate()
+    n_log = log_every if log_every is not None else sc.n_steps
+    res = _rollout_jit(sc, metrics, n_log)
+    log = jax.tree_util.tree_map(np.asarray, res.log)
+    return Trajectory(
+        t=log["t"], x=log["x"], u=log["u"], e=log["e"], r=log["r"], s=log.get("s"), ref=log["ref"],
+        metrics=jax.tree_util.tree_map(np.asarray, res.metrics), fail_step=int(res.fail_step),
+        scenario=sc,
+    )
+
+
+_rollout_jit = jax.jit(rollout, static_argnames=("metrics", "log_every"))
+

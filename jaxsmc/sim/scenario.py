@@ -1,0 +1,136 @@
+"""A Scenario: everything one closed-loop rollout needs, as one pytree.
+
+Array fields (true plant parameters, the controller's nominal model, gains, reference parameters,
+initial state) are leaves, so a batch of scenarios is one scenario with a leading sample axis.
+Structure and settings (plant, controller, reference law, horizon, step sizes) are static.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmc.pytree import check_choice, check_finite, check_positive, pytree_dataclass, static_field
+from jaxsmc.sim.system import Controller, Plant
+
+__all__ = ["Scenario", "INTEGRATORS"]
+
+INTEGRATORS = ("rk4", "euler")
+
+
+@pytree_dataclass
+class Scenario:
+    """One closed-loop experiment.
+
+    Leaves: ``params`` (the true plant, what dispersions perturb), ``model`` (the controller's nominal
+    plant knowledge), ``gains``, ``ref_params``, ``x0``.
+    Static: ``name``, ``plant``, ``controller``, ``reference(t, x, ref_params) -> ref``, ``t_final``,
+    ``dt`` (integration step), ``control_dt`` (controller sample period, a multiple of ``dt``;
+    None: every step), ``integrator`` ('rk4' | 'euler'), ``controllers`` (the names this plant
+    accepts, mapped to their Controller), ``task`` (selects default gains, e.g. 'regulation'),
+    ``success`` (a callable ``metrics dict -> bool array``, the per-scenario success criterion) and
+    ``success_text`` (that criterion in words, for reports).
+    """
+
+    params: Any
+    model: Any
+    gains: Any
+    ref_params: Any
+    x0: Any
+    name: str = static_field()
+    plant: Plant = static_field()
+    controller: Controller = static_field()
+    reference: Callable[..., Any] = static_field()
+    t_final: float = static_field()
+    dt: float = static_field()
+    control_dt: float | None = static_field(None)
+    integrator: str = static_field("rk4")
+    controllers: tuple = static_field(())
+    task: str = static_field("")
+    success: Callable[..., Any] | None = static_field(None)
+    success_text: str = static_field("")
+
+    # -- derived sizes ---------------------------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+    @property
+    def steps_per_control(self) -> int:
+        return 1 if self.control_dt is None else int(round(self.control_dt / self.dt))
+
+    def controller_named(self, name: str) -> Controller:
+        table = dict(self.controllers)
+        check_choice(f"controller for plant {self.plant.name!r}", name, table)
+        return table[name]
+
+    def replace(self, **changes) -> "Scenario":
+        """``dataclasses.replace`` that also accepts a controller *name*.
+
+        Switching controller by name swaps in that controller's default gains for this task,
+        unless ``gains`` is given too.
+        """
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ValueError(f"Scenario has no field {unknown[0]!r}; fields are {sorted(names)}")
+        ctrl = changes.get("controller")
+        if isinstance(ctrl, str):
+            ctrl = self.controller_named(ctrl)
+            changes["controller"] = ctrl
+            changes.setdefault("gains", ctrl.default_gains(self.task))
+        return dataclasses.replace(self, **changes)
+
+    def validate(self) -> "Scenario":
+        """Check settings and every leaf; raise ValueError naming the field and the bad value."""
+        check_positive("dt", self.dt)
+        check_positive("t_final", self.t_final)
+        if self.t_final < self.dt:
+            raise ValueError(f"t_final must be >= dt ({self.dt}), got {self.t_final!r}")
+        if not math.isclose(self.n_steps * self.dt, self.t_final, rel_tol=1e-9, abs_tol=1e-12):
+            raise ValueError(
+                f"t_final must be a whole number of steps dt={self.dt}, got {self.t_final!r}"
+            )
+        if self.control_dt is not None:
+            check_positive("control_dt", self.control_dt)
+            k = self.steps_per_control
+            if k < 1 or not math.isclose(k * self.dt, self.control_dt, rel_tol=1e-9):
+                raise ValueError(
+                    f"control_dt must be a whole multiple of dt={self.dt}, got {self.control_dt!r}"
+                )
+        check_choice("integrator", self.integrator, INTEGRATORS)
+        if self.controllers:
+            check_choice(
+                f"controller for plant {self.plant.name!r}",
+                self.controller.name,
+                dict(self.controllers),
+            )
+        for field in ("params", "model", "gains", "ref_params"):
+            leaf = getattr(self, field)
+            if hasattr(leaf, "validate"):
+                leaf.validate()
+            else:
+                check_finite(field, leaf)
+        check_finite("x0", self.x0)
+        x0 = np.asarray(self.x0)
+        if x0.ndim != 1:
+            raise ValueError(f"x0 must be a 1-D state vector, got shape {x0.shape}")
+        if self.plant.state_names and x0.shape[0] != len(self.plant.state_names):
+            raise ValueError(
+                f"x0 must have {len(self.plant.state_names)} entries "
+                f"({', '.join(self.plant.state_names)}), got shape {x0.shape}"
+            )
+        return self
+
+    def astype(self, dtype) -> "Scenario":
+        """Cast every floating leaf to ``dtype`` (float32 default, float64 for reference checks)."""
+        def cast(x):
+            x = jnp.asarray(x)
+            return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+        return jax.tree_util.tree_map(cast, self)

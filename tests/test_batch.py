@@ -1,0 +1,117 @@
+"""Sample i is bit-identical alone, in batches of any size, chunked, resumed and on several devices."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+import toy
+
+import jaxsmc as js
+from jaxsmc.montecarlo import ResultsFolderError
+from jaxsmc.sim.batch import run_batch
+
+KEY = jax.random.key(7)
+
+
+def _run(indices, **kw):
+    res, inputs = run_batch(toy.scenario(), toy.sampler, KEY, np.asarray(indices), **kw)
+    return res, inputs
+
+
+def test_sample_identical_across_batch_sizes():
+    alone = [_run([i]) for i in (0, 3, 6)]
+    res7, _ = _run(range(7))
+    res100, _ = _run(range(100))
+    for j, i in enumerate((0, 3, 6)):
+        for name, v in alone[j][0].metrics.items():
+            np.testing.assert_array_equal(v[0], res7.metrics[name][i])
+            np.testing.assert_array_equal(v[0], res100.metrics[name][i])
+        np.testing.assert_array_equal(alone[j][0].x_final[0], res100.x_final[i])
+
+
+def test_monte_carlo_chunked_equals_unchunked(tmp_path):
+    full = js.monte_carlo(toy.scenario(), n=10, seed=1, sampler=toy.sampler, progress=False)
+    chunked = js.monte_carlo(toy.scenario(), n=10, seed=1, sampler=toy.sampler, chunk_size=3,
+                             progress=False, out=tmp_path / "a")
+    for k in full.metrics:
+        np.testing.assert_array_equal(full.metrics[k], chunked.metrics[k])
+    for k in full.inputs:
+        np.testing.assert_array_equal(full.inputs[k], chunked.inputs[k])
+    loaded = js.MonteCarloResult.load(tmp_path / "a" / "result.npz")
+    np.testing.assert_array_equal(loaded.metrics["iae"], full.metrics["iae"])
+    assert loaded.summary() == chunked.summary()
+
+
+def test_resume_after_interruption_gives_same_result(tmp_path):
+    out = tmp_path / "run"
+    ref = js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2,
+                         progress=False, out=out)
+    # Simulate a kill: drop some finished chunks and the final result, then resume.
+    for name in ("chunk_000001.npz", "chunk_000004.npz"):
+        (out / "chunks" / name).unlink()
+    (out / "result.npz").unlink()
+    resumed = js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2,
+                             progress=False, out=out, resume=True)
+    for k in ref.metrics:
+        np.testing.assert_array_equal(ref.metrics[k], resumed.metrics[k])
+    with pytest.raises(ResultsFolderError, match="--resume"):
+        js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2,
+                       progress=False, out=out)
+    with pytest.raises(ResultsFolderError, match="different study.*seed"):
+        js.monte_carlo(toy.scenario(), n=9, seed=3, sampler=toy.sampler, chunk_size=2,
+                       progress=False, out=out, resume=True)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(ResultsFolderError, match="not a jaxsmc results folder"):
+        js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, progress=False,
+                       out=foreign)
+
+
+def test_diverging_samples_counted_not_averaged():
+    mc = js.monte_carlo(toy.scenario(), n=40, seed=0, sampler=toy.unstable_sampler,
+                        progress=False)
+    unstable = mc.inputs["params.a"] > 0
+    assert unstable.any() and (~unstable).any()
+    np.testing.assert_array_equal(mc.failed, unstable)
+    assert not mc.success[unstable].any()
+    s = mc.summary()
+    assert s["n_failed"] == unstable.sum()
+    assert s["metrics"]["iae"]["x1"]["count"] == (~unstable).sum()
+    assert "NaN" not in json.dumps(s) and "Infinity" not in json.dumps(s)
+    lo, hi = s["success"]["wilson95"]
+    assert lo <= s["success"]["rate"] <= hi
+
+
+_DEVICE_SCRIPT = textwrap.dedent("""
+    import os, sys
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=" + sys.argv[1]
+    sys.path.insert(0, sys.argv[3])
+    import jax, numpy as np, toy
+    from jaxsmc.sim.batch import run_batch
+    assert len(jax.local_devices()) == int(sys.argv[1])
+    res, _ = run_batch(toy.scenario(), toy.sampler, jax.random.key(7), np.arange(13))
+    np.savez(sys.argv[2], x=res.x_final, iae=res.metrics["iae"], fail=res.fail_step)
+""")
+
+
+@pytest.mark.parametrize("devices", [2, 4])
+def test_sharded_equals_single_device(tmp_path, devices):
+    script = tmp_path / "run.py"
+    script.write_text(_DEVICE_SCRIPT)
+    out = {}
+    for d in (1, devices):
+        path = tmp_path / f"d{d}.npz"
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        subprocess.run([sys.executable, str(script), str(d), str(path), os.path.dirname(__file__)],
+                       check=True, env=env, timeout=300)
+        out[d] = np.load(path)
+    for k in ("x", "iae", "fail"):
+        np.testing.assert_array_equal(out[1][k], out[devices][k])
+    res, _ = _run(range(13))
+    np.testing.assert_array_equal(res.x_final, out[1]["x"])

@@ -1,0 +1,85 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import toy
+
+import jaxsmc as js
+from jaxsmc.metrics import DEFAULT_METRICS, evaluate
+from jaxsmc.sim.integrators import euler, rk4
+
+
+def _oscillator(t, x, u, p):
+    return jnp.stack([x[1], -x[0]])
+
+
+@pytest.mark.parametrize("method,order", [(rk4, 4), (euler, 1)])
+def test_integrator_order(method, order):
+    """Global error against the closed form cos t shrinks as dt^order."""
+    with jax.enable_x64(True):
+        errs = []
+        for n in (50, 100):
+            dt = 1.0 / n
+            x = jnp.array([1.0, 0.0])
+            for k in range(n):
+                x = method(_oscillator, k * dt, x, None, None, dt)
+            errs.append(abs(float(x[0]) - np.cos(1.0)))
+    assert np.log2(errs[0] / errs[1]) == pytest.approx(order, abs=0.15)
+
+
+def test_rollout_tracks_and_streaming_metrics_match_pure():
+    with jax.enable_x64(True):
+        sc = toy.scenario().astype(jnp.float64)
+        tr = js.simulate(sc, log_every=1)
+        assert not tr.failed
+        assert abs(tr.e[-1, 0]) < 1e-2
+        # The log holds x(t_k) and the u applied from t_k: re-evaluating the metrics on it
+        # (drop the final row, which is t_final) must give the streaming values.
+        pure = evaluate(DEFAULT_METRICS, tr.t[:-1], tr.e[:-1], tr.r[:-1], tr.u[:-1], sc.dt)
+        for k, v in pure.items():
+            np.testing.assert_allclose(tr.metrics[k], v, rtol=1e-10, atol=1e-12, err_msg=k)
+
+
+def test_zero_order_hold_and_decimated_log():
+    sc = toy.scenario(control_dt=0.05)
+    tr = js.simulate(sc, log_every=1)
+    u = tr.u[:-1, 0].reshape(-1, 5)
+    assert np.all(u == u[:, :1]), "u must be held over each control period"
+    assert not np.all(u[1:, 0] == u[:-1, 0])
+    dec = js.simulate(sc, log_every=10)
+    assert dec.t.shape == (sc.n_steps // 10 + 1,)
+    np.testing.assert_allclose(dec.t, tr.t[::10], atol=1e-6)
+    np.testing.assert_array_equal(dec.x, tr.x[::10])
+    for k in tr.metrics:
+        np.testing.assert_array_equal(dec.metrics[k], tr.metrics[k])
+
+
+def test_memory_does_not_grow_with_horizon():
+    """Without a log the compiled rollout's temporaries do not depend on the number of steps."""
+    def temp_bytes(t_final):
+        sc = toy.scenario(t_final=t_final)
+        f = jax.jit(lambda s: js.rollout(s).metrics)
+        mem = f.lower(sc).compile().memory_analysis()
+        return mem.temp_size_in_bytes + mem.output_size_in_bytes
+
+    assert temp_bytes(100.0) == temp_bytes(1.0)
+
+
+def test_diverging_sample_is_frozen_and_flagged():
+    sc = toy.scenario(params=toy.ToyParams(a=400.0))
+    tr = js.simulate(sc, log_every=1)
+    assert tr.failed and 0 < tr.fail_step < sc.n_steps
+    assert np.all(np.isfinite(tr.x))
+    # Frozen: the state does not move after the failure.
+    np.testing.assert_array_equal(tr.x[tr.fail_step + 1], tr.x[-1])
+    assert all(np.all(np.isfinite(v)) for v in tr.metrics.values())
+
+
+def test_gradient_through_rollout_is_finite():
+    sc = toy.scenario()
+
+    def cost(gains):
+        return js.rollout(sc.replace(gains=gains)).metrics["ise"].sum()
+
+    g = jax.grad(cost)(sc.gains)
+    assert np.isfinite(g.c) and np.isfinite(g.k) and (g.c != 0 or g.k != 0)
