@@ -32,7 +32,7 @@ def test_rollout_tracks_and_streaming_metrics_match_pure():
         sc = toy.scenario().astype(jnp.float64)
         tr = js.simulate(sc, log_every=1)
         assert not tr.failed
-        assert abs(tr.e[-1, 0]) < 1e-2
+        assert abs(tr.e[-1, 0]) < 0.05  # inside the boundary layer (φ = 0.05) of the toy law
         # The log holds x(t_k) and the u applied from t_k: re-evaluating the metrics on it
         # (drop the final row, which is t_final) must give the streaming values.
         pure = evaluate(DEFAULT_METRICS, tr.t[:-1], tr.e[:-1], tr.r[:-1], tr.u[:-1], sc.dt)

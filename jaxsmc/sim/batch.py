@@ -52,13 +52,16 @@ def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=DEFAULT_METRIC
 def run_batch(sc, sampler, key, indices, metrics=DEFAULT_METRICS, log_every=None, devices=None):
     """``batch_rollout`` sharded over ``devices`` (default: all local ones); host NumPy results.
 
-    The batch is padded to a multiple of the device count (padding repeats the last index and is
-    dropped), so any batch size runs on any number of devices.
+    The batch is padded (repeating the last index; dropped afterwards) to a multiple of the device
+    count, and to at least two samples per device: XLA compiles a batch of one as scalar code,
+    whose float rounding can differ from the vectorised code in the last bit.
     """
     devices = list(devices if devices is not None else jax.local_devices())
     indices = np.asarray(indices, dtype=np.int32)
     n = indices.shape[0]
-    pad = (-n) % len(devices)
+    nd = len(devices)
+    pad = max(n, 2 * nd) - n
+    pad += (-(n + pad)) % nd
     padded = np.concatenate([indices, np.repeat(indices[-1:], pad)]) if pad else indices
     if len(devices) > 1:
         mesh = Mesh(np.array(devices), ("batch",))

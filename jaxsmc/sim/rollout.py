@@ -100,21 +100,23 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
     e_probe = plant.error(x0, ref0, p)
     acc0 = acc_fns.init(e_probe.shape[-1], jnp.shape(u_probe)[-1], dtype)
 
-    def integration_step(carry, _):
+    def integration_step(carry, cstate, log):
         k, x, u, acc, fail = carry
         t = time(k)
         ref = sc.reference(t, x, rp)
         e = plant.error(x, ref, p)
-        acc_new = acc_fns.update(acc, k, t, e, _command(plant, x, ref, p, e), u, dt)
+        r = _command(plant, x, ref, p, e)
+        acc_new = acc_fns.update(acc, k, t, e, r, u, dt)
         x_new = step_fn(plant.dynamics, t, x, u, p, dt)
         alive = fail < 0
         ok = jnp.all(jnp.isfinite(x_new)) & plant.within_bounds(x_new, p)
         fail = jnp.where(alive & ~ok, k, fail)
+        rec = _record(sc, cstate, t, x, u, ref, e, r) if log else None
         x = jnp.where(alive & ok, x_new, x)
         acc = _tree_where(alive, acc_new, acc)
-        return (k + 1, x, u, acc, fail), None
+        return (k + 1, x, u, acc, fail), rec
 
-    def control_period(carry):
+    def control_period(carry, log=False):
         k, x, cstate, astate, u, acc, fail = carry
         t = time(k)
         y = plant.output(x, p)
@@ -122,62 +124,55 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
         u_cmd, cstate_new = ctrl.step(gains, model, cstate, t, y, ref, kc * dt)
         u_new, astate_new = plant.actuate(t, u_cmd, astate, p)
         alive = fail < 0
+        log_cstate = cstate
         cstate = _tree_where(alive, cstate_new, cstate)
         astate = _tree_where(alive, astate_new, astate)
         u = jnp.where(alive, u_new, u)
-        (k, x, u, acc, fail), _ = jax.lax.scan(integration_step, (k, x, u, acc, fail), length=kc)
-        return (k, x, cstate, astate, u, acc, fail), None
+        (k, x, u, acc, fail), recs = jax.lax.scan(
+            lambda c, _: integration_step(c, log_cstate, log), (k, x, u, acc, fail), length=kc)
+        return (k, x, cstate, astate, u, acc, fail), recs
+
+    def periods(c, m):
+        return jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c, length=m)[0]
 
     carry0 = (jnp.zeros((), jnp.int32), x0, cstate0, astate0, jnp.zeros_like(u_probe), acc0,
               jnp.full((), -1, jnp.int32))
 
     log = None
     if log_every is None:
-        carry, _ = jax.lax.scan(lambda c, _: (control_period(c)[0], None), carry0, length=n_ctrl)
+        carry = periods(carry0, n_ctrl)
     else:
-        if log_every % kc or n_steps % log_every:
+        block = max(log_every, kc)
+        if block % log_every or block % kc or n_steps % block:
             raise ValueError(
-                f"log_every must be a multiple of the control period ({kc} steps) that divides "
-                f"the {n_steps} steps, got {log_every}"
+                f"log_every must divide, or be a multiple of, the control period ({kc} steps) "
+                f"and divide the {n_steps} steps; got {log_every}"
             )
-        per_block = log_every // kc
 
-        def block(c, _):
-            k, x, cstate = c[0], c[1], c[2]
-            t = time(k)
-            ref = sc.reference(t, x, rp)
-            s = _surface(sc, cstate, t, x, ref)
-            c, _ = control_period(c)
-            # The state at the block start, with the input applied from then on.
-            rec = _record(sc, t, x, c[4], ref, s)
-            if per_block > 1:
-                c, _ = jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c,
-                                    length=per_block - 1)
-            return c, rec
+        def log_block(c, _):
+            # Log the first control period of the block every `log_every` steps, run the rest.
+            c, recs = control_period(c, log=True)
+            recs = jax.tree_util.tree_map(lambda a: a[::log_every], recs)
+            return periods(c, block // kc - 1), recs
 
-        carry, recs = jax.lax.scan(block, carry0, length=n_steps // log_every)
+        carry, recs = jax.lax.scan(log_block, carry0, length=n_steps // block)
+        recs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
         k, x, cstate, _, u, _, _ = carry
         t_end = time(k)
         ref = sc.reference(t_end, x, rp)
-        last = _record(sc, t_end, x, u, ref, _surface(sc, cstate, t_end, x, ref))
+        e = plant.error(x, ref, p)
+        last = _record(sc, cstate, t_end, x, u, ref, e, _command(plant, x, ref, p, e))
         log = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), recs, last)
     k, x, cstate, _, u, acc, fail = carry
     return RolloutResult(acc_fns.finalize(acc, n_steps, dt), x, fail, log)
 
 
-def _surface(sc, cstate, t, x, ref):
-    if sc.controller.surface is None:
-        return None
-    y = sc.plant.output(x, sc.params)
-    return sc.controller.surface(sc.gains, sc.model, cstate, t, y, ref)
-
-
-def _record(sc, t, x, u, ref, s):
-    p = sc.plant
-    e = p.error(x, ref, sc.params)
-    rec = {"t": t, "x": x, "u": u, "e": e, "r": _command(p, x, ref, sc.params, e), "ref": ref}
-    if s is not None:
-        rec["s"] = s
+def _record(sc, cstate, t, x, u, ref, e, r):
+    """One log row: the state at t and the input applied from t on (plus s when exposed)."""
+    rec = {"t": t, "x": x, "u": u, "e": e, "r": r, "ref": ref}
+    if sc.controller.surface is not None:
+        y = sc.plant.output(x, sc.params)
+        rec["s"] = sc.controller.surface(sc.gains, sc.model, cstate, t, y, ref)
     return rec
 
 

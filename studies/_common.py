@@ -1,0 +1,51 @@
+"""Shared plumbing of the study scripts: arguments, output folder, JSON and Markdown writing."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def parse_args(description: str, default_out: str, extra=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--smoke", action="store_true", help="tiny sizes, runs in seconds (used by tests)")
+    p.add_argument("--out", default=default_out, help=f"output folder (default {default_out})")
+    if extra is not None:
+        extra(p)
+    args = p.parse_args()
+    args.out = Path(args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    return args
+
+
+def jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (np.ndarray, np.generic)):
+        return jsonable(obj.tolist()) if np.ndim(obj) else obj.item()
+    return obj
+
+
+def write_json(path: Path, data: dict) -> Path:
+    data = {"generated": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": platform.platform(),
+            **data}
+    path.write_text(json.dumps(jsonable(data), indent=2))
+    return path
+
+
+def md_table(header: list[str], rows: list[list]) -> str:
+    def fmt(v):
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
+    return "\n".join(out)
