@@ -54,7 +54,8 @@ def pytree_dataclass(cls):
             )
         return dataclasses.replace(self, **changes)
 
-    cls.replace = replace
+    if "replace" not in cls.__dict__:
+        cls.replace = replace
     if "validate" not in cls.__dict__:
 
         def validate(self):

@@ -1,0 +1,59 @@
+"""The notebooks and study scripts run end to end at smoke size and write what they promise."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _execute_notebook(path: Path, tmp_path: Path):
+    import jupytext
+    import nbclient
+
+    nb = jupytext.read(path)
+    os.environ["JAXSMC_SMOKE"] = "1"
+    try:
+        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                resources={"metadata": {"path": str(tmp_path)}}).execute()
+    finally:
+        os.environ.pop("JAXSMC_SMOKE", None)
+    return nb
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "notebooks").glob("*.py")))
+def test_notebook_executes(name, tmp_path):
+    nb = _execute_notebook(ROOT / "notebooks" / name, tmp_path)
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+              if o.get("output_type") == "error"]
+    assert not errors
+
+
+def _study(script: str, out: Path, *extra):
+    r = subprocess.run([sys.executable, str(ROOT / "studies" / script), "--smoke", "--out", str(out),
+                        *extra], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def test_flexarm_study_smoke(tmp_path):
+    _study("flexarm.py", tmp_path)
+    res = json.loads((tmp_path / "results.json").read_text())
+    for task in ("regulation", "tracking"):
+        for c in ("smc", "sosmc", "asmc", "asosmc", "mpc"):
+            assert set(res["indices"][task][c]) == {"iae", "ise", "itse", "itae", "mse", "mae"}
+        assert set(res["improvement_pct"][task]) == {"smc", "sosmc", "asmc", "mpc"}
+    report = (tmp_path / "report.md").read_text()
+    assert "Improvement of ASOSMC" in report
+    for png in tmp_path.glob("*.png"):
+        assert png.stat().st_size > 10_000
+
+
+def test_demo_smoke(tmp_path):
+    r = _study("demo.py", tmp_path)
+    assert "report:" in r.stdout
+    assert (tmp_path / "report.md").exists() and (tmp_path / "summary.json").exists()
