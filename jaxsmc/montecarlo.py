@@ -145,7 +145,7 @@ def fingerprint(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metri
     h = hashlib.sha256()
     parts = [__version__, jax.__version__, sc.name, sc.plant.name, sc.controller.name, sc.task,
              sc.integrator, repr(sc.dt), repr(sc.t_final), repr(sc.control_dt),
-             f"{sampler.__module__}.{sampler.__qualname__}", n, seed, chunk_size,
+             _sampler_id(sampler), n, seed, chunk_size,
              [getattr(m, "name", repr(m)) for m in metrics]]
     h.update(json.dumps(parts, default=str).encode())
     for path, leaf in jax.tree_util.tree_flatten_with_path((sc.params, sc.model, sc.gains,
@@ -153,6 +153,19 @@ def fingerprint(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metri
         a = np.asarray(leaf)
         h.update(jax.tree_util.keystr(path).encode() + str(a.dtype).encode() + a.tobytes())
     return h.hexdigest()
+
+
+def _qualname(fn) -> str:
+    return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', type(fn).__name__)}"
+
+
+def _sampler_id(sampler) -> str:
+    """A process-independent description of a sampler (no object addresses)."""
+    if hasattr(sampler, "entries"):
+        entries = [dataclasses.asdict(e) for e in sampler.entries]
+        return json.dumps([entries, sampler.correlation,
+                           _qualname(sampler.finish) if sampler.finish else None], default=str)
+    return _qualname(sampler)
 
 
 def _progress(total, enabled, desc):

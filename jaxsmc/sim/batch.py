@@ -26,9 +26,14 @@ def draw(sc: Scenario, sampler, key, index) -> Scenario:
 
 
 def _one(sc, sampler, key, index, metrics, log_every):
-    s = draw(sc, sampler, key, index)
-    res = rollout(s, metrics=metrics, log_every=log_every)
-    return res, {"params": s.params, "x0": s.x0}
+    k = jax.random.fold_in(key, index)
+    if hasattr(sampler, "draw"):  # a Dispersion: report its named values
+        s, values = sampler.draw(k, sc)
+        inputs = {name: values[i] for i, name in enumerate(sampler.names)}
+    else:  # a plain function: report the sampled plant parameters and initial state
+        s = sampler(k, sc)
+        inputs = {"params": s.params, "x0": s.x0}
+    return rollout(s, metrics=metrics, log_every=log_every), inputs
 
 
 @partial(jax.jit, static_argnames=("sampler", "metrics", "log_every"))
