@@ -1,4 +1,5 @@
-"""Statistics for Monte-Carlo results: binomial intervals and summaries of per-sample metrics."""
+"""Statistics for Monte-Carlo results: binomial intervals, bootstrap percentiles, CVaR, paired
+differences and sample-size planning. NumPy only (host side, float64)."""
 
 from __future__ import annotations
 
@@ -6,15 +7,55 @@ import math
 
 import numpy as np
 
-__all__ = ["wilson_interval", "describe"]
+__all__ = [
+    "wilson_interval", "clopper_pearson_interval", "describe", "bootstrap_percentile", "cvar",
+    "paired_difference", "samples_for_proportion", "samples_for_mean", "normal_quantile",
+    "spearman",
+]
 
 PERCENTILES = (50, 95, 99)
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (95 % by default)."""
+def normal_quantile(p: float) -> float:
+    """Φ⁻¹(p) by Acklam's rational approximation refined with one Newton step (|err| < 1e-12)."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"probability must be in (0, 1), got {p!r}")
+    a = [-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02, 1.383577518672690e02,
+         -3.066479806614716e01, 2.506628277459239e00]
+    b = [-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02, 6.680131188771972e01,
+         -1.328068155288572e01]
+    c = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00, -2.549732539343734e00,
+         4.374664141464968e00, 2.938163982698783e00]
+    d = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00, 3.754408661907416e00]
+    lo = 0.02425
+    if p < lo:
+        q = math.sqrt(-2 * math.log(p))
+        x = (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / \
+            ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1)
+    elif p > 1 - lo:
+        q = math.sqrt(-2 * math.log(1 - p))
+        x = -(((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / \
+            ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1)
+    else:
+        q = p - 0.5
+        r = q * q
+        x = (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q / \
+            (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1)
+    e = 0.5 * math.erfc(-x / math.sqrt(2)) - p
+    return x - e * math.sqrt(2 * math.pi) * math.exp(x * x / 2)
+
+
+def _z(level: float) -> float:
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"confidence level must be in (0, 1), got {level!r}")
+    return normal_quantile(0.5 + level / 2)
+
+
+def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion."""
     if n <= 0:
         return (0.0, 1.0)
+    z = _z(level)
     p = successes / n
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
@@ -22,14 +63,136 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def describe(values) -> dict:
-    """Mean, std, p50/p95/p99 and worst (max) of a 1-D sample, ignoring nothing: pass clean data."""
+def _betainc(a: float, b: float, x: float) -> float:
+    """Regularised incomplete beta I_x(a, b) by Lentz's continued fraction (Numerical Recipes 6.4)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    if x > (a + 1) / (a + b + 2):
+        return 1.0 - _betainc(b, a, 1.0 - x)
+    ln = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    tiny = 1e-300
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    f = d
+    for m in range(1, 500):
+        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+            d = 1.0 + num * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + num / c
+            c = c if abs(c) > tiny else tiny
+            f *= c * d
+        if abs(c * d - 1.0) < 1e-15:
+            break
+    return math.exp(ln) * f / a
+
+
+def _beta_quantile(q: float, a: float, b: float) -> float:
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _betainc(a, b, mid) < q:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def clopper_pearson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval from the beta quantiles; conservative by construction."""
+    if n <= 0:
+        return (0.0, 1.0)
+    alpha = 1.0 - level
+    k = successes
+    lo = 0.0 if k == 0 else _beta_quantile(alpha / 2, k, n - k + 1)
+    hi = 1.0 if k == n else _beta_quantile(1 - alpha / 2, k + 1, n - k)
+    return (lo, hi)
+
+
+def cvar(values, level: float = 0.95) -> float:
+    """Conditional value at risk: the mean of the worst (largest) 1 − level share of the values."""
+    v = np.sort(np.asarray(values, dtype=np.float64).ravel())
+    if v.size == 0:
+        return float("nan")
+    k = max(1, int(math.ceil(round((1.0 - level) * v.size, 9))))
+    return float(v[-k:].mean())
+
+
+def bootstrap_percentile(values, q: float, level: float = 0.95, n_boot: int = 2000,
+                         seed: int = 0) -> tuple[float, float, float]:
+    """(estimate, low, high): the q-th percentile with a percentile-bootstrap interval."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.size == 0:
+        return (float("nan"),) * 3
+    rng = np.random.default_rng(seed)
+    boots = np.percentile(v[rng.integers(0, v.size, (n_boot, v.size))], q, axis=1)
+    a = 100 * (1 - level) / 2
+    return (float(np.percentile(v, q)), float(np.percentile(boots, a)),
+            float(np.percentile(boots, 100 - a)))
+
+
+def paired_difference(a, b, level: float = 0.95) -> dict:
+    """Mean of a − b over paired samples with a t-type (normal) interval: a paired test, which
+    removes the sample-to-sample variation both share (common random numbers)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    n = d.size
+    if n == 0:
+        return {"n": 0}
+    mean = float(d.mean())
+    se = float(d.std(ddof=1) / math.sqrt(n)) if n > 1 else float("inf")
+    z = _z(level)
+    frac = float((d < 0).mean())
+    return {"n": n, "mean": mean, "se": se, "ci": [mean - z * se, mean + z * se],
+            "share_a_better": frac, "z": mean / se if se > 0 else float("inf")}
+
+
+def samples_for_proportion(width: float, p: float = 0.5, level: float = 0.95) -> int:
+    """Samples for a two-sided interval of total ``width`` on a proportion near ``p`` (normal approx.)."""
+    if not 0 < width < 1:
+        raise ValueError(f"interval width must be in (0, 1), got {width!r}")
+    z = _z(level)
+    return int(math.ceil(z * z * max(p * (1 - p), 1e-12) / (width / 2) ** 2))
+
+
+def samples_for_mean(width: float, std: float, level: float = 0.95) -> int:
+    """Samples for a two-sided interval of total ``width`` on a mean with standard deviation ``std``."""
+    if not width > 0:
+        raise ValueError(f"interval width must be > 0, got {width!r}")
+    z = _z(level)
+    return int(math.ceil((2 * z * std / width) ** 2))
+
+
+def spearman(x, y) -> float:
+    """Spearman rank correlation (average ranks for ties)."""
+    def ranks(v):
+        v = np.asarray(v, dtype=np.float64)
+        order = np.argsort(v, kind="mergesort")
+        r = np.empty(v.size)
+        r[order] = np.arange(v.size)
+        _, inv, counts = np.unique(v, return_inverse=True, return_counts=True)
+        sums = np.bincount(inv, r)
+        return sums[inv] / counts[inv]
+
+    rx, ry = ranks(x), ranks(y)
+    if np.ptp(rx) == 0 or np.ptp(ry) == 0:
+        return 0.0
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def describe(values, level: float = 0.95) -> dict:
+    """Count, mean, std, p50/p95/p99 (with bootstrap intervals), CVaR95, best and worst (max)."""
     v = np.asarray(values, dtype=np.float64).ravel()
     if v.size == 0:
         return {"count": 0}
-    out = {"count": int(v.size), "mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0}
+    out = {"count": int(v.size), "mean": float(v.mean()),
+           "std": float(v.std(ddof=1)) if v.size > 1 else 0.0}
     for q in PERCENTILES:
-        out[f"p{q}"] = float(np.percentile(v, q))
+        est, lo, hi = bootstrap_percentile(v, q, level, n_boot=500)
+        out[f"p{q}"] = est
+        out[f"p{q}_ci"] = [lo, hi]
+    out["cvar95"] = cvar(v, 0.95)
     out["worst"] = float(v.max())
     out["best"] = float(v.min())
     return out

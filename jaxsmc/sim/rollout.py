@@ -132,8 +132,20 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
             lambda c, _: integration_step(c, log_cstate, log), (k, x, u, acc, fail), length=kc)
         return (k, x, cstate, astate, u, acc, fail), recs
 
-    def periods(c, m):
+    def flat_periods(c, m):
         return jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c, length=m)[0]
+
+    def periods(c, m):
+        # Two-level scan with a checkpointed inner block: reverse-mode memory O(√m), not O(m);
+        # the forward pass is unchanged.
+        inner = max(1, int(m**0.5))
+        outer, rest = divmod(m, inner)
+        if outer > 1:
+            block = jax.checkpoint(lambda cc: flat_periods(cc, inner))
+            c = jax.lax.scan(lambda cc, _: (block(cc), None), c, length=outer)[0]
+        else:
+            rest = m
+        return flat_periods(c, rest) if rest else c
 
     carry0 = (jnp.zeros((), jnp.int32), x0, cstate0, astate0, jnp.zeros_like(u_probe), acc0,
               jnp.full((), -1, jnp.int32))

@@ -1,0 +1,132 @@
+"""Adaptive super-twisting fault-tolerant control ``adaptive-sta`` (paper A, eqs. (14)-(20)).
+
+Control law, eq. (16):
+    δ = (f2 B)⁻¹ [−λ S sign(s) + ν − c e2 − ẑ/2 − s/2 − f1 − f2 B θ̂ − d̂ + ẍ1d]
+      = (f2 B)⁻¹ [−λ S sign(s) + ν − c e2 − ẑ/2 − s/2 − f1 − d̂ + ẍ1d] − θ̂,
+with S = diag(|s_i|^½), ν̇ = −α sign(s) (eq. (15)), ẑ_i = s_i P̂_i S(Λ)ᵀ S(Λ) (eq. (17)) and the fuzzy
+basis S(Λ) of eq. (10) (``jaxsmc.controllers.fuzzy``).
+Adaptive laws (explicit Euler over the control period, after δ is computed from the current state):
+    P̂̇_i = γ_P s_i² S(Λ)ᵀ S(Λ)      eq. (18)
+    θ̂̇   = γ_θ (f2 B)ᵀ s            eq. (19) as used by the proof (eqs. (29)-(30): Bᵀ f2ᵀ s); the
+                                     paper prints f2ᵀ s, which is not what makes V̇ cancel
+    d̂̇   = γ_d s                    eq. (20) prints d̂ = s; the proof needs the derivative
+with γ_P = γ_θ = γ_d = 1 (the paper's laws have no rates; they are gains here so they can be tuned).
+
+Fuzzy approximator (paper A gives no rules): Λ = [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d] (18 inputs), each divided
+by a scale (1 rad, 0.1 rad/s, 0.05 rad/s², as the paper's manoeuvre: 20° over ~20 s, peak rate
+≈ 0.05 rad/s, peak acceleration ≈ 0.014 rad/s²) so it is of order one. ẋ2 is not measured: Λ uses the
+model's prediction ẋ2 = f1 + f2 B δ from the previous control step (kept in the controller state).
+m = 9 rules with centres z_j = c_j·1, c_j ∈ {−2, −1.5, ..., 2}, and widths ζ_j = 2, shared by the three
+channels (eq. (28) gives each channel its own S_i, but with the same centres they coincide). Only
+the scalar S(Λ)ᵀS(Λ) ∈ [1/m, 1] enters the law (the single-parameter form of eq. (17)).
+
+Plant-agnostic: ``make(terms_fn)``, see ``jaxsmc.controllers.smc``; ``terms`` also needs ``x1``,
+``x2``, ``x1d``, ``dx1d``, ``g(v)`` and ``g_t(v)``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmc.controllers import fuzzy
+from jaxsmc.controllers.smc import TASKS, equivalent_term, sliding_surface
+from jaxsmc.controllers.super_twisting import reaching_law
+from jaxsmc.controllers.switching import sign
+from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass
+from jaxsmc.sim.system import Controller
+
+__all__ = ["AdaptiveSTAGains", "AdaptiveSTAState", "fuzzy_input", "default_gains", "make",
+           "N_INPUTS"]
+
+N_INPUTS = 18  # Λ = [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d], 3 each
+
+
+@pytree_dataclass
+class AdaptiveSTAGains:
+    """c, λ, α (3,) as paper A §3; adaptation rates γ_P, γ_θ, γ_d (3,); fuzzy rules: ``centres``
+    (m, 18), ``widths`` (m,), input ``scale`` (18,)."""
+
+    c: jnp.ndarray
+    lam: jnp.ndarray
+    alpha: jnp.ndarray
+    gamma_p: jnp.ndarray
+    gamma_theta: jnp.ndarray
+    gamma_d: jnp.ndarray
+    centres: jnp.ndarray
+    widths: jnp.ndarray
+    scale: jnp.ndarray
+
+    def validate(self):
+        for name in ("c", "lam", "alpha", "gamma_p", "gamma_theta", "gamma_d"):
+            check_positive(f"AdaptiveSTAGains.{name}", getattr(self, name))
+            check_shape(f"AdaptiveSTAGains.{name}", getattr(self, name), (3,))
+        m = np.shape(self.widths)
+        if len(m) != 1:
+            raise ValueError(f"AdaptiveSTAGains.widths must be 1-D (one per rule), got shape {m}")
+        check_shape("AdaptiveSTAGains.centres", self.centres, (m[0], N_INPUTS))
+        check_shape("AdaptiveSTAGains.scale", self.scale, (N_INPUTS,))
+        check_positive("AdaptiveSTAGains.widths", self.widths)
+        check_positive("AdaptiveSTAGains.scale", self.scale)
+        return self
+
+
+@pytree_dataclass
+class AdaptiveSTAState:
+    """ν (eq. (15)), P̂ (eq. (18)), θ̂ (eq. (19)), d̂ (eq. (20)) and the model's last ẋ2 (for Λ)."""
+
+    nu: jnp.ndarray
+    p_hat: jnp.ndarray
+    theta_hat: jnp.ndarray
+    d_hat: jnp.ndarray
+    x2_dot: jnp.ndarray
+
+
+def default_gains(task: str = "launch-vehicle", m: int = 9) -> AdaptiveSTAGains:
+    check_choice("task", task, TASKS)
+    centres, widths = fuzzy.diagonal_rules(N_INPUTS, m=m, span=2.0, width=2.0)
+    per_block = jnp.asarray([1.0, 0.1, 0.05, 1.0, 0.1, 0.05])
+    return AdaptiveSTAGains(
+        c=jnp.ones(3), lam=jnp.full((3,), 88.0), alpha=jnp.full((3,), 5.0),
+        gamma_p=jnp.ones(3), gamma_theta=jnp.ones(3), gamma_d=jnp.ones(3),
+        centres=centres, widths=widths, scale=jnp.repeat(per_block, 3),
+    )
+
+
+def fuzzy_input(terms, x2_dot):
+    """Λ of eq. (27): [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d] (unscaled)."""
+    return jnp.concatenate([terms.x1, terms.x2, x2_dot, terms.x1d, terms.dx1d, terms.ddx1d])
+
+
+def make(terms_fn) -> Controller:
+    def init(gains, model, t0, y0, ref0):
+        terms = terms_fn(model, t0, y0, ref0)
+        zero = jnp.zeros((3,), y0.dtype)
+        return AdaptiveSTAState(nu=zero, p_hat=zero, theta_hat=zero, d_hat=zero,
+                                x2_dot=terms.f1.astype(y0.dtype))
+
+    def surface(gains, model, state, t, y, ref):
+        return sliding_surface(gains.c, terms_fn(model, t, y, ref))
+
+    def step(gains, model, state, t, y, ref, dt):
+        terms = terms_fn(model, t, y, ref)
+        s = sliding_surface(gains.c, terms)
+        basis = fuzzy.basis(fuzzy_input(terms, state.x2_dot) / gains.scale, gains.centres,
+                            gains.widths)
+        ss = jnp.sum(basis * basis)
+        z_hat = s * state.p_hat * ss
+        v = (reaching_law(gains.lam, state.nu, s) + equivalent_term(gains.c, terms)
+             - 0.5 * z_hat - 0.5 * s - state.d_hat)
+        delta = terms.g_inv(v) - state.theta_hat
+        new = AdaptiveSTAState(
+            nu=state.nu - gains.alpha * sign(s) * dt,
+            p_hat=state.p_hat + gains.gamma_p * (s * s * ss) * dt,
+            theta_hat=state.theta_hat + gains.gamma_theta * terms.g_t(s) * dt,
+            d_hat=state.d_hat + gains.gamma_d * s * dt,
+            x2_dot=terms.f1 + terms.g(delta),
+        )
+        return delta, new
+
+    return Controller(name="adaptive-sta", init=init, step=step, gains_type=AdaptiveSTAGains,
+                      default_gains=default_gains, surface=surface,
+                      description="adaptive super-twisting fault-tolerant control (paper A)")

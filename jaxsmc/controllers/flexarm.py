@@ -1,0 +1,355 @@
+"""Sliding-mode controllers of paper D for the two-link flexible arm: SMC, SOSMC, ASMC, ASOSMC.
+
+One set of equations serves both tasks. The tracking surfaces (27)-(30),
+    s1 = ė1 + c1 e1,  s2 = θ̇12 + c2 θ12,  s11 = a11 s1 + a12 s2,
+    s3 = ė3 + c3 e3,  s4 = θ̇22 + c4 θ22,  s12 = a21 s3 + a22 s4,
+with e1 = θ11 − x_d1, e3 = θ21 − x_d2 (deflections regulated to zero), reduce to the regulation
+surfaces (13) (s11 = s1 + a1 s2, s12 = s3 + a2 s4) for x_d = 0, a11 = a21 = 1, a12 = a1, a22 = a2.
+Differentiating along eqs. (11)-(12) gives eq. (31):
+    ṡ11 = Q θ12 + R θ̇11 + T θ̇12 + p1 (I1 + d1) − a11 (ẍ_d1 + c1 ẋ_d1),
+    ṡ12 = W θ22 + Y θ̇21 + Z θ̇22 + p2 (I2 + d2) − a21 (ẍ_d2 + c3 ẋ_d2),
+    Q = a11 b2 − a12 b4, R = (a12 − a11) b1 + a11 c1, T = a12 c2, p1 = (a11 − a12) b3,
+    W = a21 b5 − a22 b8, Y = (a22 − a21) b7 + a21 c3, Z = a21 b9 − a22 b10 + a22 c4,
+    p2 = (a21 − a22) b6.
+Each law is u_i = −(f_i + v_i)/p_i with f_i the bracket above (the equivalent control) and v_i the
+reaching term: k_i sign(s) (SMC, eqs. (15)-(16), (33)), or the super-twisting
+k_i1 |s|^½ sign(s) + k_i2 ∫ sign(s) dτ (SOSMC, eqs. (17)-(19)). The adaptive laws (ASMC eqs.
+(20)-(21), (37); ASOSMC eqs. (22)-(23)) use estimates b̂ of b1, b2, b4, b5, b7, b8, b9, b10 in f
+(b3, b6 from the nominal model) driven by eq. (38), the Lyapunov-derived law of eq. (39)-(40).
+
+Decisions (see the report / docs/assumptions.md):
+- eq. (16) prints x4(b7 − a2 b10 + a2 c4); the derivation gives b9 (Z above).
+- eq. (33) prints "− k_i sign(s)"; that contradicts eqs. (15), (32), (35): the reaching term is +v_i.
+- eq. (24)'s b̂1 law (γ1 s11 x3 a1), Ŵ = b̂5 + a2 b̂8 and Ŷ = … + c2 contradict eq. (38)-(40) and
+  eq. (16); the Lyapunov-consistent forms (38) and the derived W, Y are used for both tasks.
+- eq. (23) uses k21 for the integral term; k22 (eq. (19)) is used.
+- The integral ∫ sign(s) and the estimates b̂ advance by explicit Euler over the control period,
+  from the values at the sample (u uses the state before the update).
+- Initial estimates b̂(0): ``estimate_init="zero"`` (paper: the adaptive initial state has zeros
+  after the plant states, "without need of model information") or ``"model"`` (nominal b's).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxsmc.controllers import switching as sw
+from jaxsmc.plants.flexible_arm import b_coefficients
+from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass, static_field
+from jaxsmc.sim.system import Controller
+
+__all__ = [
+    "SMCGains",
+    "SOSMCGains",
+    "ASMCGains",
+    "ASOSMCGains",
+    "FlexState",
+    "SMC",
+    "SOSMC",
+    "ASMC",
+    "ASOSMC",
+    "ESTIMATED",
+    "TASKS",
+    "sliding_terms",
+]
+
+TASKS = ("regulation", "tracking")
+#: Indices (0-based) into b1..b10 of the parameters the adaptive laws estimate (eq. (38)).
+ESTIMATED = (0, 1, 3, 4, 6, 7, 8, 9)
+SWITCHINGS = ("sign", "sat", "tanh")
+
+# Paper D section 4. Regulation: s11 = s1 + a1 s2 (a11 = 1, a12 = a1 = 0.1), likewise stage 2.
+_SURFACE = {
+    "regulation": dict(c1=3.0, c2=2.0, c3=3.0, c4=2.0, a11=1.0, a12=0.1, a21=1.0, a22=0.1),
+    "tracking": dict(c1=3.0, c2=2.0, c3=3.0, c4=2.0, a11=0.5, a12=0.3, a21=0.5, a22=0.3),
+}
+_K = {"regulation": dict(k1=100.0, k2=100.0), "tracking": dict(k1=100.0, k2=100.0)}
+_K_STA = {
+    "regulation": dict(k11=100.0, k12=95.0, k21=100.0, k22=150.0),
+    "tracking": dict(k11=200.0, k12=170.0, k21=170.0, k22=150.0),
+}
+#: γ1..γ4, γ7 = 10; γ5, γ6, γ8 = 100 (both tasks).
+_GAMMA = (10.0, 10.0, 10.0, 10.0, 100.0, 100.0, 10.0, 100.0)
+
+
+def _check_task(task):
+    check_choice("task", task, TASKS)
+
+
+@pytree_dataclass
+class _Surface:
+    """Surface gains of eqs. (13), (27)-(30): c1..c4 > 0, a11, a12, a21, a22 > 0, a11 ≠ a12, a21 ≠ a22."""
+
+    c1: float
+    c2: float
+    c3: float
+    c4: float
+    a11: float
+    a12: float
+    a21: float
+    a22: float
+
+    def _validate_surface(self):
+        cls = type(self).__name__
+        for f in ("c1", "c2", "c3", "c4", "a11", "a12", "a21", "a22"):
+            check_positive(f"{cls}.{f}", getattr(self, f))
+        # p_i = (a_i1 − a_i2) b of eq. (31) must not vanish: the law divides by it.
+        for f1, f2 in (("a11", "a12"), ("a21", "a22")):
+            if float(getattr(self, f1)) == float(getattr(self, f2)):
+                raise ValueError(
+                    f"{cls}.{f2} must differ from {cls}.{f1} (the law divides by "
+                    f"({f1} − {f2})·b), got {f1} = {f2} = {float(getattr(self, f1))!r}"
+                )
+
+
+def _validate_switching(g):
+    cls = type(g).__name__
+    check_choice(f"{cls}.switching", g.switching, SWITCHINGS)
+    check_positive(f"{cls}.phi", g.phi)
+
+
+def _validate_gamma(g):
+    cls = type(g).__name__
+    check_shape(f"{cls}.gamma", g.gamma, (8,))
+    check_positive(f"{cls}.gamma", g.gamma)
+    check_choice(f"{cls}.estimate_init", g.estimate_init, ("zero", "model"))
+
+
+@pytree_dataclass
+class SMCGains(_Surface):
+    """SMC (eqs. (15)-(16), (33)): reaching gains k1, k2 > 0; ``switching`` 'sign' (paper), 'sat'
+    or 'tanh' with boundary layer ``phi``."""
+
+    k1: float
+    k2: float
+    switching: str = static_field("sign")
+    phi: float = 0.2
+
+    @classmethod
+    def default(cls, task="regulation") -> "SMCGains":
+        _check_task(task)
+        return cls(**_SURFACE[task], **_K[task])
+
+    def validate(self):
+        self._validate_surface()
+        check_positive("SMCGains.k1", self.k1)
+        check_positive("SMCGains.k2", self.k2)
+        _validate_switching(self)
+        return self
+
+
+@pytree_dataclass
+class SOSMCGains(_Surface):
+    """Super-twisting SOSMC (eqs. (17)-(19)): k11, k21 (|s|^½ terms) and k12, k22 (∫sign terms) > 0."""
+
+    k11: float
+    k12: float
+    k21: float
+    k22: float
+
+    @classmethod
+    def default(cls, task="regulation") -> "SOSMCGains":
+        _check_task(task)
+        return cls(**_SURFACE[task], **_K_STA[task])
+
+    def validate(self):
+        self._validate_surface()
+        for f in ("k11", "k12", "k21", "k22"):
+            check_positive(f"SOSMCGains.{f}", getattr(self, f))
+        return self
+
+
+@pytree_dataclass
+class ASMCGains(_Surface):
+    """ASMC (eqs. (20)-(21), (37), adaptive law (38)): k1, k2 > 0, adaptation gains γ1..γ8 > 0."""
+
+    k1: float
+    k2: float
+    gamma: jnp.ndarray
+    estimate_init: str = static_field("zero")
+    switching: str = static_field("sign")
+    phi: float = 0.2
+
+    @classmethod
+    def default(cls, task="regulation") -> "ASMCGains":
+        _check_task(task)
+        return cls(**_SURFACE[task], **_K[task], gamma=jnp.array(_GAMMA))
+
+    def validate(self):
+        self._validate_surface()
+        check_positive("ASMCGains.k1", self.k1)
+        check_positive("ASMCGains.k2", self.k2)
+        _validate_gamma(self)
+        _validate_switching(self)
+        return self
+
+
+@pytree_dataclass
+class ASOSMCGains(_Surface):
+    """ASOSMC (eqs. (22)-(23), adaptive law (38)): super-twisting gains k11, k12, k21, k22 > 0 and
+    adaptation gains γ1..γ8 > 0."""
+
+    k11: float
+    k12: float
+    k21: float
+    k22: float
+    gamma: jnp.ndarray
+    estimate_init: str = static_field("zero")
+
+    @classmethod
+    def default(cls, task="regulation") -> "ASOSMCGains":
+        _check_task(task)
+        return cls(**_SURFACE[task], **_K_STA[task], gamma=jnp.array(_GAMMA))
+
+    def validate(self):
+        self._validate_surface()
+        for f in ("k11", "k12", "k21", "k22"):
+            check_positive(f"ASOSMCGains.{f}", getattr(self, f))
+        _validate_gamma(self)
+        return self
+
+
+@pytree_dataclass
+class FlexState:
+    """Controller state: ``z`` = ∫ sign(s11), ∫ sign(s12) (super-twisting laws), ``bhat`` = estimates
+    of (b1, b2, b4, b5, b7, b8, b9, b10) (adaptive laws); None where a law has no such state."""
+
+    z: jnp.ndarray | None = None
+    bhat: jnp.ndarray | None = None
+
+
+def sliding_terms(g, b, y, ref):
+    """(s, f, p) of eqs. (27)-(31): surfaces (s11, s12), drift brackets (f1, f2), input gains (p1, p2).
+
+    ``b`` is b1..b10 (nominal or with estimates substituted), ``y`` the full state, ``ref`` a
+    ``Reference`` (x_d, ẋ_d, ẍ_d of the drive angles).
+    """
+    b1, b2, b3, b4, b5, b6, b7, b8, b9, b10 = (b[i] for i in range(10))
+    x1, x2, x3, x4, x5, x6, x7, x8 = (y[i] for i in range(8))
+    xd, vd, ad = ref.pos, ref.vel, ref.acc
+    s1 = (x3 - vd[0]) + g.c1 * (x1 - xd[0])
+    s2 = x4 + g.c2 * x2
+    s3 = (x7 - vd[1]) + g.c3 * (x5 - xd[1])
+    s4 = x8 + g.c4 * x6
+    s = jnp.stack([g.a11 * s1 + g.a12 * s2, g.a21 * s3 + g.a22 * s4])
+    f1 = ((g.a11 * b2 - g.a12 * b4) * x2 + ((g.a12 - g.a11) * b1 + g.a11 * g.c1) * x3
+          + g.a12 * g.c2 * x4 - g.a11 * (ad[0] + g.c1 * vd[0]))
+    f2 = ((g.a21 * b5 - g.a22 * b8) * x6 + ((g.a22 - g.a21) * b7 + g.a21 * g.c3) * x7
+          + (g.a21 * b9 - g.a22 * b10 + g.a22 * g.c4) * x8 - g.a21 * (ad[1] + g.c3 * vd[1]))
+    p = jnp.stack([(g.a11 - g.a12) * b3, (g.a21 - g.a22) * b6])
+    return s, jnp.stack([f1, f2]), p
+
+
+def _switch(g, s):
+    """sign(s) of eqs. (15)-(16), or its boundary-layer replacement when ``g.switching`` says so."""
+    if g.switching == "sat":
+        return sw.sat(s, g.phi)
+    if g.switching == "tanh":
+        return jnp.tanh(s / g.phi)
+    return sw.sign(s)
+
+
+def _super_twisting(k_sqrt, k_int, s, z):
+    """Reaching term of eqs. (18)-(19): k_i1 |s|^½ sign(s) + k_i2 ∫ sign(s) dτ."""
+    return k_sqrt * sw.sqrt_abs(s) * sw.sign(s) + k_int * z
+
+
+def _with_estimates(b, bhat):
+    return b.at[jnp.array(ESTIMATED)].set(bhat)
+
+
+def _adaptation(g, s, y):
+    """d b̂/dt of eq. (38) (order b1, b2, b4, b5, b7, b8, b9, b10)."""
+    s11, s12 = s[0], s[1]
+    rates = jnp.stack([
+        s11 * y[2] * (g.a12 - g.a11),
+        s11 * y[1] * g.a11,
+        -s11 * y[1] * g.a12,
+        s12 * y[5] * g.a21,
+        s12 * y[6] * (g.a22 - g.a21),
+        -s12 * y[5] * g.a22,
+        s12 * y[7] * g.a21,
+        -s12 * y[7] * g.a22,
+    ])
+    return g.gamma * rates
+
+
+def _initial_estimates(g, model):
+    b = b_coefficients(model)[jnp.array(ESTIMATED)]
+    return jnp.zeros_like(b) if g.estimate_init == "zero" else b
+
+
+# --- SMC ------------------------------------------------------------------------------------------
+def _smc_init(g, model, t0, y0, ref0):
+    return FlexState()
+
+
+def _smc_step(g, model, state, t, y, ref, dt):
+    """Eqs. (15)-(16) (regulation) / (33) (tracking): u_i = −(f_i + k_i sign(s_i))/p_i."""
+    s, f, p = sliding_terms(g, b_coefficients(model), y, ref)
+    k = jnp.stack([g.k1, g.k2])
+    return -(f + k * _switch(g, s)) / p, state
+
+
+def _smc_surface(g, model, state, t, y, ref):
+    return sliding_terms(g, b_coefficients(model), y, ref)[0]
+
+
+# --- SOSMC (super-twisting) -----------------------------------------------------------------------
+def _sosmc_init(g, model, t0, y0, ref0):
+    return FlexState(z=jnp.zeros((2,), y0.dtype))
+
+
+def _sosmc_step(g, model, state, t, y, ref, dt):
+    """Eqs. (17)-(19): u_i = −(f_i + k_i1 |s_i|^½ sign(s_i) + k_i2 ∫ sign(s_i))/p_i."""
+    s, f, p = sliding_terms(g, b_coefficients(model), y, ref)
+    v = _super_twisting(jnp.stack([g.k11, g.k21]), jnp.stack([g.k12, g.k22]), s, state.z)
+    return -(f + v) / p, FlexState(z=state.z + dt * sw.sign(s))
+
+
+# --- ASMC -----------------------------------------------------------------------------------------
+def _asmc_init(g, model, t0, y0, ref0):
+    return FlexState(bhat=_initial_estimates(g, model).astype(y0.dtype))
+
+
+def _asmc_step(g, model, state, t, y, ref, dt):
+    """Eqs. (20)-(21) / (37) with the estimates b̂ of eq. (38): u_i = −(f̂_i + k_i sign(s_i))/p_i."""
+    s, f, p = sliding_terms(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
+    k = jnp.stack([g.k1, g.k2])
+    u = -(f + k * _switch(g, s)) / p
+    return u, FlexState(bhat=state.bhat + dt * _adaptation(g, s, y))
+
+
+def _adaptive_surface(g, model, state, t, y, ref):
+    return sliding_terms(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)[0]
+
+
+# --- ASOSMC ---------------------------------------------------------------------------------------
+def _asosmc_init(g, model, t0, y0, ref0):
+    return FlexState(z=jnp.zeros((2,), y0.dtype), bhat=_initial_estimates(g, model).astype(y0.dtype))
+
+
+def _asosmc_step(g, model, state, t, y, ref, dt):
+    """Eqs. (22)-(23) with eq. (38): u_i = −(f̂_i + k_i1 |s_i|^½ sign(s_i) + k_i2 ∫ sign(s_i))/p_i."""
+    s, f, p = sliding_terms(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
+    v = _super_twisting(jnp.stack([g.k11, g.k21]), jnp.stack([g.k12, g.k22]), s, state.z)
+    new = FlexState(z=state.z + dt * sw.sign(s), bhat=state.bhat + dt * _adaptation(g, s, y))
+    return -(f + v) / p, new
+
+
+SMC = Controller(
+    "smc", _smc_init, _smc_step, SMCGains, SMCGains.default, _smc_surface,
+    "first-order sliding mode, eqs. (15)-(16), (33) of paper D",
+)
+SOSMC = Controller(
+    "sosmc", _sosmc_init, _sosmc_step, SOSMCGains, SOSMCGains.default, _smc_surface,
+    "second-order (super-twisting) sliding mode, eqs. (17)-(19) of paper D",
+)
+ASMC = Controller(
+    "asmc", _asmc_init, _asmc_step, ASMCGains, ASMCGains.default, _adaptive_surface,
+    "adaptive sliding mode, eqs. (20)-(21), (37), (38) of paper D",
+)
+ASOSMC = Controller(
+    "asosmc", _asosmc_init, _asosmc_step, ASOSMCGains, ASOSMCGains.default, _adaptive_surface,
+    "adaptive second-order sliding mode, eqs. (22)-(23), (38) of paper D",
+)

@@ -1,0 +1,160 @@
+"""Unconstrained incremental-model MPC of paper D, eqs. (42)-(46), for the two-link flexible arm.
+
+The nominal linear model of eqs. (11)-(12) (``linear_model(model)``, the controller's nominal
+parameters) is discretised with a zero-order hold at the MPC sampling time ``ts`` (eq. (42)) and
+augmented with the output as in eq. (45):
+    [Δx(k+1); y(k+1)] = [[A, 0], [C A, I]] [Δx(k); y(k)] + [B; C B] Δu(k),  y = [0 I] [Δx; y].
+Over the prediction horizon Np and control horizon Nc the outputs are Y = F x_a(k) + Φ ΔU (eq. (44),
+F = [C_a A_a; …; C_a A_a^Np], Φ the block-Toeplitz matrix of C_a A_a^(i−j) B_a) and the
+unconstrained minimiser of (Rs − Y)ᵀ Q̄ (Rs − Y) + ΔUᵀ R̄ ΔU is
+    ΔU = (Φᵀ Q̄ Φ + R̄)⁻¹ Φᵀ Q̄ (Rs − F x_a(k))                                   (eq. (46)),
+of which the first move is applied (receding horizon), u(k) = u(k−1) + Δu(k).
+
+Decisions: the outputs are the two drive angles and the two deflections, y = (θ11, θ12, θ21, θ22)
+(Rs: desired angles, zero deflections, held over the horizon as the set-point form of eq. (46)); the
+paper's eq. (46) has unit output weights (Q̄ = I), here Q̄ = diag(q) per prediction step (q = 1
+recovers it) and R̄ = diag(r) per move. Np = 10, Nc = 2 (paper). The sampling time and weights are
+not in the paper: ts = 10 ms (the horizon then spans 0.1 s, about one period of the slowest
+flexible mode), q = (1, 1, 1, 1), r = (1e-3, 1e-3) A⁻² (small: the incremental form already penalises only
+moves). The gain matrices are computed once, in ``init`` (closed form, one 4×4 solve); each
+``step`` is two small matrix-vector products. When the control loop runs faster than ``ts`` the MPC
+updates every ``ts`` and holds its current in between (zero-order hold at ts).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax.scipy.linalg import expm
+
+from jaxsmc.controllers.flexarm import TASKS
+from jaxsmc.plants.flexible_arm import command, linear_model
+from jaxsmc.pytree import check_choice, check_nonnegative, check_positive, check_shape
+from jaxsmc.pytree import pytree_dataclass, static_field
+from jaxsmc.sim.system import Controller
+
+__all__ = ["MPCGains", "MPCState", "MPC", "OUTPUTS", "discretise", "prediction_matrices"]
+
+PREVIEWS = ("setpoint", "taylor")
+#: Indices of the MPC outputs (θ11, θ12, θ21, θ22) in the state.
+OUTPUTS = (0, 1, 4, 5)
+
+
+@pytree_dataclass
+class MPCGains:
+    """MPC weights and settings: ``q`` (4,) output weights (θ11, θ12, θ21, θ22), ``r`` (2,) weights
+    on the current increments; static ``ts`` sampling time (s), ``np_`` prediction and ``nc``
+    control horizons."""
+
+    q: jnp.ndarray
+    r: jnp.ndarray
+    ts: float = static_field(0.01)
+    np_: int = static_field(10)
+    nc: int = static_field(2)
+    preview: str = static_field("setpoint")
+
+    @classmethod
+    def default(cls, task="regulation") -> "MPCGains":
+        check_choice("task", task, TASKS)
+        return cls(q=jnp.ones((4,)), r=jnp.full((2,), 1e-3))
+
+    def validate(self):
+        check_shape("MPCGains.q", self.q, (4,))
+        check_shape("MPCGains.r", self.r, (2,))
+        check_nonnegative("MPCGains.q", self.q)
+        check_positive("MPCGains.r", self.r)
+        check_positive("MPCGains.ts", self.ts)
+        check_choice("MPCGains.preview", self.preview, PREVIEWS)
+        if not (isinstance(self.nc, int) and isinstance(self.np_, int) and 1 <= self.nc <= self.np_):
+            raise ValueError(
+                f"MPCGains.nc must be an integer with 1 <= nc <= np_ ({self.np_!r}), got {self.nc!r}"
+            )
+        return self
+
+
+@pytree_dataclass
+class MPCState:
+    """``kx`` (2, 12) and ``kr`` (2, 4): first-move gains, Δu = kr r − kx x_a; ``x_prev`` the state at
+    the last MPC sample, ``u`` the current held, ``t_next`` the next MPC sample time."""
+
+    kx: jnp.ndarray
+    kr: jnp.ndarray
+    x_prev: jnp.ndarray
+    u: jnp.ndarray
+    t_next: jnp.ndarray
+
+
+def discretise(A, B, ts):
+    """Zero-order-hold (A_d, B_d) of ẋ = A x + B u at period ts (eq. (42)), via one matrix exponential."""
+    n, m = B.shape
+    M = jnp.zeros((n + m, n + m), A.dtype).at[:n, :n].set(A).at[:n, n:].set(B)
+    E = expm(M * ts)
+    return E[:n, :n], E[:n, n:]
+
+
+def prediction_matrices(Ad, Bd, C, np_, nc):
+    """(F, Φ) of eqs. (44)-(45) for the augmented incremental model [Δx; y]."""
+    n, m = Bd.shape
+    q = C.shape[0]
+    Aa = jnp.block([[Ad, jnp.zeros((n, q), Ad.dtype)], [C @ Ad, jnp.eye(q, dtype=Ad.dtype)]])
+    Ba = jnp.concatenate([Bd, C @ Bd])
+    Ca = jnp.concatenate([jnp.zeros((q, n), Ad.dtype), jnp.eye(q, dtype=Ad.dtype)], axis=1)
+    rows, blocks = [], []
+    P = Ca
+    for _ in range(np_):  # CaAa^i B_a for i = 0..Np-1 and CaAa^i for i = 1..Np
+        blocks.append(P @ Ba)
+        P = P @ Aa
+        rows.append(P)
+    F = jnp.concatenate(rows)
+    zero = jnp.zeros((q, m), Ad.dtype)
+    Phi = jnp.block([[blocks[i - j] if i >= j else zero for j in range(nc)] for i in range(np_)])
+    return F, Phi
+
+
+def _init(g, model, t0, y0, ref0):
+    A, B = linear_model(model)
+    Ad, Bd = discretise(A, B, g.ts)
+    C = jnp.eye(8, dtype=A.dtype)[jnp.array(OUTPUTS)]
+    F, Phi = prediction_matrices(Ad, Bd, C, g.np_, g.nc)
+    qbar = jnp.tile(g.q, g.np_)
+    rbar = jnp.tile(g.r, g.nc)
+    H = Phi.T @ (qbar[:, None] * Phi) + jnp.diag(rbar)
+    K = jnp.linalg.solve(H, Phi.T * qbar[None, :])[: B.shape[1]]  # first move only
+    # Set point: Rs = [r; …; r], so only the sum of K's blocks acts on r.
+    kr = K if g.preview == "taylor" else K.reshape(B.shape[1], g.np_, C.shape[0]).sum(axis=1)
+    dtype = y0.dtype
+    return MPCState(
+        kx=(K @ F).astype(dtype), kr=kr.astype(dtype), x_prev=y0,
+        u=jnp.zeros((B.shape[1],), dtype), t_next=jnp.asarray(t0, dtype),
+    )
+
+
+def _targets(g, y, ref, model):
+    """Rs of eq. (46): the current set point, or (``preview="taylor"``) the desired outputs at the
+    Np future samples from the reference's position, rate and acceleration (the same information
+    the sliding-mode laws use as feed-forward)."""
+    if g.preview == "setpoint":
+        return command(y, ref, model)
+    tau = g.ts * jnp.arange(1, g.np_ + 1, dtype=y.dtype)[:, None]
+    pos = ref.pos[None, :] + tau * ref.vel[None, :] + 0.5 * tau * tau * ref.acc[None, :]
+    zero = jnp.zeros_like(pos[:, :1])
+    return jnp.concatenate([pos[:, :1], zero, pos[:, 1:], zero], axis=1).reshape(-1)
+
+
+def _step(g, model, state, t, y, ref, dt):
+    """Eq. (46), first move: u(k) = u(k−1) + kr Rs − kx [x(k) − x(k−1); C x(k)], every ``ts``."""
+    due = t + 0.5 * dt >= state.t_next
+    xa = jnp.concatenate([y - state.x_prev, y[jnp.array(OUTPUTS)]])
+    u_new = state.u + state.kr @ _targets(g, y, ref, model) - state.kx @ xa
+    new = MPCState(
+        kx=state.kx, kr=state.kr,
+        x_prev=jnp.where(due, y, state.x_prev),
+        u=jnp.where(due, u_new, state.u),
+        t_next=jnp.where(due, state.t_next + g.ts, state.t_next),
+    )
+    return new.u, new
+
+
+MPC = Controller(
+    "mpc", _init, _step, MPCGains, MPCGains.default, None,
+    "unconstrained incremental-model MPC, eqs. (42)-(46) of paper D (Np = 10, Nc = 2)",
+)

@@ -1,0 +1,119 @@
+"""Paper D scenarios: regulation and tracking of the two-link flexible arm, and their dispersions.
+
+- ``flexarm-regulation``: x(0) = (0.15, 0.1, 0, 0, 0.2, 0.15, 0, 0) (paper section 4) driven to 0.
+- ``flexarm-tracking``: x(0) = 0, drive angles follow x_d,i(t) = 0.2 sin(π t) rad (the paper plots a
+  tracking run but does not give the trajectory: a documented choice, 0.5 Hz with peak acceleration
+  ≈ 2 rad/s², within Quanser's 4.45 rad/s² drive-1 limit), deflections regulated to 0.
+Both: RK4 at dt = 1 ms, control every 1 ms (zero-order hold), t_final = 10 s, the paper's gains for
+the task, the matched current disturbance of ``Params`` (0.05 A at 1 Hz / 1.5 Hz), default controller
+ASOSMC (the paper's proposal); ``controllers`` = smc, sosmc, asmc, asosmc, mpc.
+
+Dispersion (``sample``): every inertia (J11, J12, J21, J22), stiffness (Ks1, Ks2) and damping (B11,
+B21, B22; B22h keeps its ratio to B22) scaled by an independent U(0.8, 1.2) factor; disturbance
+amplitude U(0, 0.1) A and phase U(0, 2π) per joint. The controllers' ``model`` stays nominal.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmc.controllers.flexarm import ASMC, ASOSMC, SMC, SOSMC
+from jaxsmc.controllers.mpc import MPC
+from jaxsmc.plants.flexible_arm import PLANT, Params, RefParams, reference
+from jaxsmc.scenarios import register
+from jaxsmc.sim.scenario import Scenario
+
+__all__ = [
+    "CONTROLLERS",
+    "X0_REGULATION",
+    "TRACKING_AMP",
+    "TRACKING_OMEGA",
+    "MAE_BOUND",
+    "regulation",
+    "tracking",
+    "sample",
+    "success",
+    "DISPERSED",
+    "SPREAD",
+    "DIST_AMP_MAX",
+]
+
+CONTROLLERS = (("smc", SMC), ("sosmc", SOSMC), ("asmc", ASMC), ("asosmc", ASOSMC), ("mpc", MPC))
+X0_REGULATION = (0.15, 0.1, 0.0, 0.0, 0.2, 0.15, 0.0, 0.0)
+TRACKING_AMP = (0.2, 0.2)
+TRACKING_OMEGA = (np.pi, np.pi)
+#: Success: mean absolute drive-angle error over the run below 1 degree, for both drives.
+MAE_BOUND = float(np.deg2rad(1.0))
+SUCCESS_TEXT = "mean |θ11 − x_d1| and mean |θ21 − x_d2| over the run both < 1° (0.0175 rad)"
+
+#: Parameters the sampler perturbs (each by its own factor) and the relative half-width.
+DISPERSED = ("J11", "J12", "J21", "J22", "Ks1", "Ks2", "B11", "B21", "B22")
+SPREAD = 0.2
+DIST_AMP_MAX = 0.1
+
+
+def success(metrics):
+    """Per-sample success: MAE of both drive-angle errors (components 0 and 2) below ``MAE_BOUND``."""
+    mae = metrics["mae"]
+    return (mae[..., 0] < MAE_BOUND) & (mae[..., 2] < MAE_BOUND)
+
+
+def _scenario(name, task, x0, ref_params) -> Scenario:
+    return Scenario(
+        params=Params(),
+        model=Params(),
+        gains=ASOSMC.default_gains(task),
+        ref_params=ref_params,
+        x0=jnp.asarray(x0, dtype=float),
+        name=name,
+        plant=PLANT,
+        controller=ASOSMC,
+        reference=reference,
+        t_final=10.0,
+        dt=1e-3,
+        control_dt=1e-3,
+        integrator="rk4",
+        controllers=CONTROLLERS,
+        task=task,
+        success=success,
+        success_text=SUCCESS_TEXT,
+    )
+
+
+def regulation() -> Scenario:
+    """Regulation from the paper's x(0) (section 4) to the origin."""
+    return _scenario("flexarm-regulation", "regulation", X0_REGULATION, RefParams())
+
+
+def tracking() -> Scenario:
+    """Tracking of x_d,i(t) = 0.2 sin(π t) from rest."""
+    rp = RefParams(amp=jnp.asarray(TRACKING_AMP, dtype=float),
+                   omega=jnp.asarray(TRACKING_OMEGA, dtype=float))
+    return _scenario("flexarm-tracking", "tracking", np.zeros(8), rp)
+
+
+def sample(key, sc: Scenario) -> Scenario:
+    """One Monte-Carlo draw of the true plant (see the module docstring); jittable."""
+    k_par, k_amp, k_phase = jax.random.split(key, 3)
+    p = sc.params
+    dtype = jnp.asarray(p.dist_amp).dtype
+    factors = jax.random.uniform(
+        k_par, (len(DISPERSED),), dtype, minval=1.0 - SPREAD, maxval=1.0 + SPREAD
+    )
+    changes = {name: getattr(p, name) * factors[i] for i, name in enumerate(DISPERSED)}
+    changes["B22h"] = p.B22h * factors[DISPERSED.index("B22")]
+    changes["dist_amp"] = jax.random.uniform(k_amp, (2,), dtype, minval=0.0, maxval=DIST_AMP_MAX)
+    changes["dist_phase"] = jax.random.uniform(k_phase, (2,), dtype, minval=0.0, maxval=2 * np.pi)
+    return sc.replace(params=p.replace(**changes))
+
+
+register(
+    "flexarm-regulation", regulation, sample,
+    "paper D: two-link flexible arm regulated from x(0) = (0.15, 0.1, 0, 0, 0.2, 0.15, 0, 0)",
+)
+register(
+    "flexarm-tracking", tracking, sample,
+    "paper D: two-link flexible arm tracking 0.2 sin(π t) rad on both drives",
+)

@@ -1,0 +1,110 @@
+"""Which uncertain inputs drive a metric: gradients through the rollout beside rank correlation.
+
+For samples v_i of a ``Dispersion`` and a scalar objective m(v) of the rollout, report per entry j
+- the gradient index ``mean_i ∂m/∂v_j · σ_j``: the average change of m for a one-standard-deviation
+  change of input j (σ_j of the entry's law, so inputs of different units compare), computed with
+  ``jax.grad`` through the whole closed loop;
+- Spearman's rank correlation of v_j with m over the same samples (no derivative needed, also works
+  for discrete entries and discontinuous metrics).
+The two agree in sign and ranking when m is smooth and monotone in each input; where they disagree the
+metric is non-monotone or non-smooth in that input, which is itself worth knowing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmc.dispersion import Dispersion
+from jaxsmc.metrics import DEFAULT_METRICS
+from jaxsmc.objectives import describe as describe_objective
+from jaxsmc.objectives import objective
+from jaxsmc.sim.rollout import rollout
+from jaxsmc.stats import spearman
+
+__all__ = ["sensitivity", "SensitivityResult", "entry_std"]
+
+
+def entry_std(e) -> float:
+    """Standard deviation of an entry's law (numerically for the bounded ones)."""
+    if e.dist == "normal":
+        return e.std
+    if e.dist == "uniform":
+        return (e.high - e.low) / np.sqrt(12.0)
+    u = (np.arange(4096) + 0.5) / 4096
+    return float(np.std(np.asarray(jax.vmap(e.from_unit)(jnp.asarray(u)))))
+
+
+@dataclasses.dataclass
+class SensitivityResult:
+    names: tuple
+    objective: str
+    values: np.ndarray      # (n, d) sampled inputs
+    metric: np.ndarray      # (n,)
+    gradients: np.ndarray   # (n, d) ∂m/∂v
+    failed: np.ndarray      # (n,) samples that diverged (excluded)
+    std: np.ndarray         # (d,)
+
+    @property
+    def gradient_index(self) -> np.ndarray:
+        ok = ~self.failed
+        return np.mean(self.gradients[ok], axis=0) * self.std
+
+    @property
+    def rank_correlation(self) -> np.ndarray:
+        ok = ~self.failed
+        return np.array([spearman(self.values[ok, j], self.metric[ok]) for j in range(len(self.names))])
+
+    def ranking(self, by: str = "gradient") -> list[str]:
+        key = np.abs(self.gradient_index if by == "gradient" else self.rank_correlation)
+        return [self.names[j] for j in np.argsort(-key)]
+
+    def table(self) -> list[dict]:
+        g, r = self.gradient_index, self.rank_correlation
+        rows = [{"input": n, "gradient_index": float(g[j]), "rank_correlation": float(r[j]),
+                 "agree_in_sign": bool(np.sign(g[j]) == np.sign(r[j]) or abs(r[j]) < 0.05)}
+                for j, n in enumerate(self.names)]
+        return sorted(rows, key=lambda row: -abs(row["gradient_index"]))
+
+
+@partial(jax.jit, static_argnames=("dispersion", "obj", "metrics"))
+def _value_and_grads(sc, dispersion, obj, key, indices, metrics):
+    def f(values):
+        res = rollout(dispersion.apply(sc, values), metrics=metrics)
+        return obj(res.metrics), res.fail_step
+
+    def one(i):
+        dtype = jnp.result_type(jnp.asarray(sc.x0))
+        v = dispersion.values(dispersion.unit(jax.random.fold_in(key, i), dtype))
+        (m, fail), g = jax.value_and_grad(f, has_aux=True)(v)
+        return v, m, g, fail
+
+    return jax.vmap(one)(indices)
+
+
+def sensitivity(sc, dispersion: Dispersion, n: int = 256, seed: int = 0, metric="iae",
+                metrics=DEFAULT_METRICS, chunk_size: int = 64) -> SensitivityResult:
+    """Gradient and rank-correlation sensitivity of ``metric`` to every entry of ``dispersion``.
+
+    The samples are those of ``monte_carlo(sc, n, seed, sampler=dispersion)`` (same keys).
+    """
+    if not isinstance(dispersion, Dispersion):
+        raise ValueError("sensitivity needs a Dispersion (named inputs), not a plain sampler function")
+    sc.validate()
+    obj = objective(metric)
+    key = jax.random.key(seed)
+    parts = []
+    for start in range(0, n, chunk_size):
+        idx = np.arange(start, min(start + chunk_size, n))
+        pad = np.concatenate([idx, np.full(max(2, chunk_size) - len(idx), idx[-1])])
+        out = _value_and_grads(sc, dispersion, obj, key, jnp.asarray(pad), metrics)
+        parts.append([np.asarray(a)[: len(idx)] for a in out])
+    v, m, g, fail = (np.concatenate(p) for p in zip(*parts))
+    g = np.where(dispersion.continuous[None, :], g, 0.0)
+    failed = (fail >= 0) | ~np.isfinite(m) | ~np.all(np.isfinite(g), axis=1)
+    std = np.array([entry_std(e) for e in dispersion.entries])
+    return SensitivityResult(dispersion.names, describe_objective(metric), v, m, g, failed, std)

@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from jaxsmc import stats
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (3, 10), (10, 10), (480, 500), (1, 4096)])
+def test_binomial_intervals_match_scipy(k, n):
+    lo, hi = stats.clopper_pearson_interval(k, n)
+    ref = sps.binomtest(k, n).proportion_ci(0.95, method="exact")
+    assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
+    lo, hi = stats.wilson_interval(k, n)
+    ref = sps.binomtest(k, n).proportion_ci(0.95, method="wilson")
+    assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
+
+
+def test_normal_quantile():
+    for p in (1e-6, 0.01, 0.3, 0.5, 0.975, 1 - 1e-9):
+        assert stats.normal_quantile(p) == pytest.approx(sps.norm.ppf(p), abs=1e-9)
+
+
+def test_paired_interval_covers_true_difference():
+    """Coverage on a synthetic case with a known difference: a shared, large sample-to-sample
+    term plus small independent noise. The paired interval covers 0.1 about 95 % of the time and
+    is far narrower than the interval of two independent means."""
+    rng = np.random.default_rng(0)
+    covered, widths, unpaired = 0, [], []
+    trials = 400
+    for _ in range(trials):
+        common = rng.lognormal(0.0, 1.0, 200)
+        a = common + 0.1 + rng.normal(0, 0.05, 200)
+        b = common + rng.normal(0, 0.05, 200)
+        d = stats.paired_difference(a, b)
+        covered += d["ci"][0] <= 0.1 <= d["ci"][1]
+        widths.append(d["ci"][1] - d["ci"][0])
+        unpaired.append(2 * 1.96 * np.sqrt(a.var(ddof=1) / 200 + b.var(ddof=1) / 200))
+    assert 0.92 <= covered / trials <= 0.98
+    assert np.mean(widths) < 0.1 * np.mean(unpaired)
+
+
+def test_cvar_bootstrap_and_sample_size():
+    v = np.arange(1, 101, dtype=float)
+    assert stats.cvar(v, 0.95) == pytest.approx(np.mean([96, 97, 98, 99, 100]))
+    est, lo, hi = stats.bootstrap_percentile(np.random.default_rng(1).normal(size=2000), 50)
+    assert lo < est < hi and lo < 0 < hi
+    n = stats.samples_for_proportion(0.02, p=0.95)
+    lo, hi = stats.wilson_interval(round(0.95 * n), n)
+    assert hi - lo == pytest.approx(0.02, rel=0.05)
+    assert stats.samples_for_mean(0.1, std=1.0) == int(np.ceil((2 * 1.959963984540054 / 0.1) ** 2))
+    with pytest.raises(ValueError, match="interval width must be in"):
+        stats.samples_for_proportion(0.0)
+
+
+def test_spearman_matches_scipy():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=300)
+    y = x**3 + rng.normal(size=300) * 0.5
+    y[:10] = y[0]  # ties
+    assert stats.spearman(x, y) == pytest.approx(sps.spearmanr(x, y).statistic, abs=1e-12)
