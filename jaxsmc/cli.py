@@ -17,6 +17,8 @@ EPILOG = """examples:
   jaxsmc simulate flexarm-tracking --set t_final=5 --set gains.k11=150 --json out.json
   jaxsmc montecarlo flexarm-regulation --samples 1024 --seed 0 --out runs/arm
   jaxsmc montecarlo flexarm-regulation --samples 1024 --seed 0 --out runs/arm --resume
+  jaxsmc montecarlo flexarm-tracking --samples 4096 --controllers all --out runs/cmp \
+      --disp params.Ks1.low=0.7 --sensitivity 256 --worst-case 16
 """
 
 
@@ -95,28 +97,69 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _dispersion(args, sc):
+    """The scenario's registered dispersion with --dispersion FILE and --disp overrides applied."""
+    from jaxsmc import scenarios
+    from jaxsmc.dispersion import apply_overrides, load_overrides
+
+    disp = scenarios.sampler(sc.name)
+    changes, corr = {}, {}
+    if args.dispersion:
+        changes, corr = load_overrides(args.dispersion)
+    for item in args.disp or []:
+        key, sep, val = item.partition("=")
+        path, dot, field = key.strip().rpartition(".")
+        if not sep or not dot:
+            raise ValueError(f"--disp expects PATH.FIELD=VALUE (e.g. params.Ks1.high=1.3), got {item!r}")
+        changes.setdefault(path, {})[field] = _value(val.strip())
+    return apply_overrides(disp, changes, corr) if (changes or corr) else disp
+
+
 def cmd_montecarlo(args) -> int:
     import jaxsmc as js
+    from jaxsmc.report import write_report
 
     sc = _scenario(args)
-    mc = js.monte_carlo(sc, n=args.samples, seed=args.seed, chunk_size=args.chunk_size,
-                        out=args.out, resume=args.resume, progress=not args.quiet)
-    summary = mc.summary()
-    s = summary["success"]
-    print(f"{sc.name} / {sc.controller.name}: {mc.n} samples, seed {mc.seed}, "
-          f"{summary['n_failed']} diverged")
-    print(f"  success {s['count']}/{mc.n} = {s['rate']:.3f} "
-          f"(Wilson 95 % [{s['wilson95'][0]:.3f}, {s['wilson95'][1]:.3f}]); {s['criterion']}")
-    for name, st in summary["metrics"].items():
-        rows = st.items() if "mean" not in st else [("", st)]
-        for label, d in rows:
-            if d.get("count", 0):
-                print(f"  {name + ('.' + label if label else ''):16s} mean {d['mean']:.4g}  "
-                      f"p50 {d['p50']:.4g}  p95 {d['p95']:.4g}  p99 {d['p99']:.4g}  worst {d['worst']:.4g}")
+    sampler = _dispersion(args, sc)
+    names = ([c for c, _ in sc.controllers] if args.controllers == "all" else
+             [c.strip() for c in args.controllers.split(",")] if args.controllers else
+             [sc.controller.name])
+    results = []
+    for name in names:
+        scc = sc.replace(controller=name)
+        out = None if not args.out else (Path(args.out) / "runs" / name)
+        mc = js.monte_carlo(scc, n=args.samples, seed=args.seed, sampler=sampler,
+                            chunk_size=args.chunk_size, out=out, resume=args.resume,
+                            progress=not args.quiet)
+        results.append(mc)
+        summary = mc.summary()
+        s = summary["success"]
+        print(f"{sc.name} / {name}: {mc.n} samples, seed {mc.seed}, {summary['n_failed']} diverged; "
+              f"success {s['count']}/{mc.n} = {s['rate']:.4f} "
+              f"(Wilson 95 % [{s['wilson95'][0]:.4f}, {s['wilson95'][1]:.4f}])")
+        d = summary["metrics"].get(args.metric, {})
+        rows = [("", d)] if "mean" in d else list(d.items())
+        for label, st in rows:
+            if st.get("count", 0):
+                print(f"  {args.metric + ('.' + label if label else ''):18s} mean {st['mean']:.4g}  "
+                      f"p50 {st['p50']:.4g}  p95 {st['p95']:.4g}  p99 {st['p99']:.4g}  "
+                      f"worst {st['worst']:.4g}")
+    print(f"  criterion: {results[0].success_text}")
     if args.out:
-        out = Path(args.out)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
-        print(f"wrote {out / 'summary.json'} and {out / 'result.npz'}")
+        sens = worst = None
+        if args.sensitivity:
+            from jaxsmc.sensitivity import sensitivity
+
+            sens = sensitivity(sc.replace(controller=names[0]), sampler, n=args.sensitivity,
+                               seed=args.seed, metric=args.metric)
+        if args.worst_case:
+            from jaxsmc.worstcase import worst_case
+
+            worst = worst_case(sc.replace(controller=names[0]), sampler, metric=args.metric,
+                               n_starts=args.worst_case, steps=20, seed=args.seed)
+        report = write_report(results, args.out, metric=args.metric, scenario=sc, sampler=sampler,
+                              sensitivity=sens, worst=worst)
+        print(f"report: {report}")
     return 0
 
 
@@ -150,7 +193,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sp.add_argument("--chunk-size", type=int, default=None, metavar="M",
                     help="samples per chunk (default min(N, 1024)); one progress step and file per chunk")
-    sp.add_argument("--out", metavar="DIR", help="write chunks, result.npz and summary.json here")
+    sp.add_argument("--controllers", metavar="A,B|all",
+                    help="compare several controllers on the same samples (default: the scenario's)")
+    sp.add_argument("--metric", default="iae", help="metric the report ranks by (default iae)")
+    sp.add_argument("--dispersion", metavar="TOML", help="dispersion overrides and correlations")
+    sp.add_argument("--disp", action="append", metavar="PATH.FIELD=VALUE",
+                    help="override one dispersion entry, e.g. params.Ks1.high=1.3 (repeatable)")
+    sp.add_argument("--sensitivity", type=int, default=0, metavar="N",
+                    help="add gradient + rank sensitivity over N samples to the report")
+    sp.add_argument("--worst-case", type=int, default=0, metavar="STARTS",
+                    help="add a worst-case search (projected gradient ascent) to the report")
+    sp.add_argument("--out", metavar="DIR",
+                    help="write report.md, summary.json, per-sample tables and chunk files here")
     sp.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(fn=cmd_montecarlo)

@@ -290,3 +290,66 @@ class Dispersion:
         """Rows (path, law, unit, description) for documentation."""
         return [[e.path + (f" (and {', '.join(e.tied)})" if e.tied else ""), e.describe(), e.unit,
                  e.doc] for e in self.entries]
+
+
+_ENTRY_FIELDS = {f.name for f in dataclasses.fields(Uncertain)} - {"path"}
+
+
+def apply_overrides(disp, changes: dict, correlations: dict | None = None):
+    """``changes``: {path: {field: value}} for existing entries, or a full law for a new path
+    (must name ``dist``); ``correlations``: {(path_a, path_b): rho}."""
+    if not isinstance(disp, Dispersion):
+        raise ValueError("this scenario's sampler is a plain function; its laws cannot be overridden")
+    for path, fields in changes.items():
+        bad = sorted(set(fields) - _ENTRY_FIELDS)
+        if bad:
+            raise ValueError(f"dispersion {path}: unknown field {bad[0]!r}; fields are "
+                             f"{sorted(_ENTRY_FIELDS)}")
+        if "choices" in fields:
+            fields = {**fields, "choices": tuple(fields["choices"])}
+        if "tied" in fields:
+            fields = {**fields, "tied": tuple(fields["tied"])}
+        if path in disp.names:
+            disp = disp.replace_entry(path, **fields)
+        elif "dist" in fields:
+            disp = disp.with_entries(Uncertain(path, **fields))
+        else:
+            raise ValueError(f"unknown dispersion entry {path!r}; entries are {list(disp.names)} "
+                             "(a new entry must give its dist)")
+    if correlations:
+        disp = disp.correlated(correlations)
+    return disp
+
+
+def load_overrides(path) -> tuple[dict, dict]:
+    """Read a TOML file of dispersion overrides::
+
+        [entries."params.Ks1"]            # change a law
+        low = 0.7
+        high = 1.3
+        [entries."params.J11"]            # or add one
+        dist = "normal"
+        mean = 1.0
+        std = 0.05
+        mode = "scale"
+        [correlations]
+        "params.Ks1 params.Ks2" = 0.6     # two paths separated by a space
+    """
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"cannot read dispersion file {path}: {err}") from err
+    unknown = sorted(set(data) - {"entries", "correlations"})
+    if unknown:
+        raise ValueError(f"dispersion file {path}: unknown table {unknown[0]!r} "
+                         "(use [entries.\"PATH\"] and [correlations])")
+    corr = {}
+    for key, rho in data.get("correlations", {}).items():
+        pair = key.split()
+        if len(pair) != 2:
+            raise ValueError(f"dispersion file {path}: correlation key {key!r} must be two paths")
+        corr[tuple(pair)] = float(rho)
+    return dict(data.get("entries", {})), corr

@@ -193,6 +193,11 @@ def monte_carlo(
 
     ``sampler`` defaults to the scenario's registered dispersions. Results depend only on
     (scenario, sampler, seed) per sample: not on ``chunk_size``, ``devices`` or interruptions.
+
+    Several machines: start one process per machine with ``jax.distributed.initialize(...)``
+    and call ``monte_carlo`` with the same arguments and a shared ``out`` folder. Process p runs
+    the chunks c with c mod P = p, all processes wait at a barrier, then every process merges
+    all chunks in index order, so each holds the full result, identical to a one-process run.
     """
     from jaxsmc import scenarios
 
@@ -210,15 +215,30 @@ def monte_carlo(
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     key = jax.random.key(seed)
     n_chunks = -(-n // chunk_size)
-    folder = _prepare_folder(out, fingerprint(sc, sampler, n, seed, chunk_size, metrics),
-                             n, seed, chunk_size, n_chunks, resume) if out is not None else None
-    progress = sys.stderr.isatty() if progress is None else progress
+    n_proc, proc = jax.process_count(), jax.process_index()
+    if n_proc > 1 and out is None:
+        raise ValueError("a multi-process run needs out=DIR on a filesystem every process shares")
+    fp = fingerprint(sc, sampler, n, seed, chunk_size, metrics)
+    folder = None
+    if out is not None:
+        if proc == 0:
+            folder = _prepare_folder(out, fp, n, seed, chunk_size, n_chunks, resume)
+        if n_proc > 1:
+            from jax.experimental import multihost_utils
+
+            # Process 0 creates (or checks) the folder; the others then join it.
+            multihost_utils.sync_global_devices(f"jaxsmc-prepare-{fp[:16]}")
+            if proc != 0:
+                folder = _prepare_folder(out, fp, n, seed, chunk_size, n_chunks, resume=True)
+    progress = (sys.stderr.isatty() if progress is None else progress) and proc == 0
     bar = _progress(n, progress, f"{sc.name}/{sc.controller.name}")
     chunks = []
     for c in range(n_chunks):
         idx = np.arange(c * chunk_size, min((c + 1) * chunk_size, n))
         path = folder / "chunks" / f"chunk_{c:06d}.npz" if folder is not None else None
-        if path is not None and path.exists():
+        if c % n_proc != proc:
+            chunks.append(None)  # another process's share; read after the barrier
+        elif path is not None and path.exists():
             chunks.append(_read_chunk(path, len(idx)))
         else:
             # Pad to the chunk size so every chunk reuses one compiled program.
@@ -235,6 +255,13 @@ def monte_carlo(
             bar.update(len(idx))
     if bar is not None:
         bar.close()
+    if n_proc > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(f"jaxsmc-merge-{fp[:16]}")
+        chunks = [ch if ch is not None else _read_chunk(
+            folder / "chunks" / f"chunk_{c:06d}.npz", min(chunk_size, n - c * chunk_size))
+            for c, ch in enumerate(chunks)]
     merged = {k: np.concatenate([ch[k] for ch in chunks]) for k in chunks[0]}
     metrics_out = {k[8:]: v for k, v in merged.items() if k.startswith("metrics/")}
     inputs_out = {k[7:]: v for k, v in merged.items() if k.startswith("inputs/")}
@@ -244,9 +271,10 @@ def monte_carlo(
     result = MonteCarloResult(sc.name, sc.controller.name, int(n), int(seed), metrics_out,
                               inputs_out, fail_step, success, sc.success_text,
                               tuple(sc.plant.error_names))
-    if folder is not None:
+    if folder is not None and proc == 0:
         result.save(folder / "result.npz")
     return result
+
 
 
 def _write_atomic(path: Path, data: dict) -> None:

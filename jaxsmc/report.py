@@ -1,4 +1,7 @@
-"""Monte-Carlo reports: per-sample table, summary JSON, figures and a Markdown page."""
+"""Monte-Carlo reports: per-sample tables, sampled inputs, summary JSON, figures and a Markdown page.
+
+Tables are Parquet when pandas and pyarrow are installed (the ``[parquet]`` extra), CSV otherwise.
+"""
 
 from __future__ import annotations
 
@@ -6,17 +9,19 @@ import csv
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from jaxsmc.montecarlo import MonteCarloResult
+from jaxsmc.stats import spearman
 
-__all__ = ["write_report", "sample_table"]
+__all__ = ["write_report", "sample_table", "input_table", "envelopes", "write_table"]
 
 
-def _columns(mc: MonteCarloResult, source: dict, prefix: str, labels=None) -> dict:
+def _columns(n: int, source: dict, prefix: str, labels=None) -> dict:
     cols = {}
     for name, v in source.items():
-        v = np.asarray(v).reshape(mc.n, -1)
+        v = np.asarray(v).reshape(n, -1)
         if v.shape[1] == 1:
             cols[prefix + name] = v[:, 0]
         else:
@@ -26,74 +31,200 @@ def _columns(mc: MonteCarloResult, source: dict, prefix: str, labels=None) -> di
     return cols
 
 
-def sample_table(mc: MonteCarloResult, varying_inputs_only: bool = True) -> dict:
+def input_table(mc: MonteCarloResult, varying_only: bool = True) -> dict:
+    """The sampled inputs, one column per scalar (constant columns dropped by default)."""
+    cols = _columns(mc.n, mc.inputs, "")
+    if varying_only:
+        cols = {k: v for k, v in cols.items() if np.ptp(v) > 0}
+    return cols
+
+
+def sample_table(mc: MonteCarloResult) -> dict:
     """One row per sample: index, success, fail_step, every metric component and sampled input."""
-    inputs = _columns(mc, mc.inputs, "input.")
-    if varying_inputs_only:
-        inputs = {k: v for k, v in inputs.items() if np.ptp(v) > 0}
     return {"sample": np.arange(mc.n), "success": mc.success.astype(int), "fail_step": mc.fail_step,
-            **_columns(mc, mc.metrics, "", list(mc.error_names)), **inputs}
+            **_columns(mc.n, mc.metrics, "", list(mc.error_names)),
+            **{f"input.{k}": v for k, v in input_table(mc).items()}}
 
 
-def _write_csv(path: Path, table: dict) -> None:
-    keys = list(table)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(keys)
-        for row in zip(*(table[k] for k in keys)):
-            w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
+def write_table(path: Path, table: dict) -> Path:
+    """Parquet if pandas + pyarrow are importable, else CSV (the suffix says which)."""
+    try:
+        import pandas as pd
+        import pyarrow  # noqa: F401
+
+        path = path.with_suffix(".parquet")
+        pd.DataFrame(table).to_parquet(path)
+        return path
+    except ImportError:
+        path = path.with_suffix(".csv")
+        keys = list(table)
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(keys)
+            for row in zip(*(table[k] for k in keys)):
+                w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
+        return path
 
 
-def write_report(results, out, metric: str = "iae", title: str | None = None) -> Path:
-    """Write ``summary.json``, ``samples_<controller>.csv``, a histogram/CDF figure and ``report.md``.
+def envelopes(sc, sampler, seed: int, n_traj: int = 64, points: int = 200) -> dict:
+    """Percentile bands of |e| over time from the first ``n_traj`` samples (logged decimated)."""
+    from jaxsmc.sim.batch import run_batch
 
-    ``results``: one MonteCarloResult or several (one per controller, same samples).
-    """
+    log_every = _log_interval(sc, points)
+    res, _ = run_batch(sc, sampler, jax.random.key(seed), np.arange(n_traj), log_every=log_every)
+    t = np.asarray(res.log["t"][0])
+    e = np.abs(np.asarray(res.log["e"]))  # (n, T, ne)
+    ok = np.asarray(res.fail_step) < 0
+    q = np.percentile(e[ok], [5, 50, 95, 100], axis=0) if ok.any() else np.full((4, *e.shape[1:]), np.nan)
+    return {"t": t, "p5": q[0], "p50": q[1], "p95": q[2], "max": q[3], "n": int(ok.sum())}
+
+
+def _log_interval(sc, points: int) -> int:
+    n, kc = sc.n_steps, sc.steps_per_control
+    target = max(1, n // points)
+    for k in range(target, n + 1):  # smallest interval >= target that fits the grid
+        block = max(k, kc)
+        if block % k == 0 and block % kc == 0 and n % block == 0:
+            return k
+    return n
+
+
+def _scalar(mc, metric):
+    return np.asarray(mc.metrics[metric], dtype=np.float64).reshape(mc.n, -1).sum(axis=1)
+
+
+def write_report(results, out, metric: str = "iae", title: str | None = None, scenario=None,
+                 sampler=None, n_envelope: int = 64, sensitivity=None, worst=None) -> Path:
+    """Write the report folder for one or several MonteCarloResults (one per controller, same
+    samples): summary.json, samples_<controller>.(parquet|csv), inputs.(parquet|csv), figures and
+    report.md. With ``scenario`` and ``sampler`` it adds error envelopes; ``sensitivity``
+    (a SensitivityResult) and ``worst`` (a WorstCaseResult) add their sections."""
     from jaxsmc.plotting import new_figure, save
 
     results = [results] if isinstance(results, MonteCarloResult) else list(results)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    first = results[0]
     summaries = {mc.controller: mc.summary() for mc in results}
     (out / "summary.json").write_text(json.dumps(summaries, indent=2))
-    for mc in results:
-        _write_csv(out / f"samples_{mc.controller}.csv", sample_table(mc))
-    first = results[0]
+    tables = [write_table(out / f"samples_{mc.controller}", sample_table(mc)).name for mc in results]
+    inputs_file = write_table(out / "inputs", {"sample": np.arange(first.n), **input_table(first)}).name
+    figs = []
+
     fig, axes = new_figure(1, 2, width=11, row_height=3.2, sharex=False)
     for mc in results:
-        v = np.asarray(mc.metrics[metric]).reshape(mc.n, -1).sum(axis=1)[~mc.failed]
+        v = _scalar(mc, metric)[~mc.failed]
         if v.size:
             axes[0, 0].hist(v, bins=40, histtype="step", label=mc.controller)
-            axes[0, 1].plot(np.sort(v), np.linspace(0, 1, v.size), label=mc.controller)
-    axes[0, 0].set_xlabel(f"{metric} (sum over components)")
-    axes[0, 0].set_ylabel("samples")
-    axes[0, 1].set_xlabel(f"{metric} (sum over components)")
-    axes[0, 1].set_ylabel("empirical CDF")
-    for ax in axes.ravel():
+            axes[0, 1].plot(np.sort(v), np.arange(1, v.size + 1) / v.size, label=mc.controller)
+    for ax, ylab in zip(axes[0], ("samples", "empirical CDF")):
+        ax.set_xlabel(f"{metric.upper()} (sum over error components)")
+        ax.set_ylabel(ylab)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(title or f"{first.scenario}: {first.n} samples, seed {first.seed}")
-    fig_name = save(fig, out / f"{metric}_distribution.png").name
-    lines = [f"# Monte-Carlo report: {first.scenario}", "",
-             f"{first.n} samples, seed {first.seed}. Success criterion: {first.success_text}.", "",
-             "| controller | success | Wilson 95 % | diverged | " + f"{metric} mean | p50 | p95 | p99 | worst |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    fig.suptitle(f"{first.scenario}: distribution of {metric.upper()} over {first.n} samples")
+    figs.append(("Distribution per controller", save(fig, out / f"{metric}_distribution.png").name))
+
+    if scenario is not None and sampler is not None:
+        env = {mc.controller: envelopes(scenario.replace(controller=mc.controller), sampler,
+                                        first.seed, n_envelope) for mc in results}
+        ne = next(iter(env.values()))["p50"].shape[-1]
+        names = scenario.plant.error_names or tuple(f"e{i}" for i in range(ne))
+        fig, axes = new_figure(ne, 1, width=9, row_height=2.2)
+        for i in range(ne):
+            ax = axes[i, 0]
+            for j, (c, ev) in enumerate(env.items()):
+                col = f"C{j}"
+                ax.fill_between(ev["t"], ev["p5"][:, i], ev["p95"][:, i], color=col, alpha=0.2)
+                ax.plot(ev["t"], ev["p50"][:, i], color=col, lw=1, label=f"{c} median, 5-95 %")
+            ax.set_ylabel(f"|{names[i]}| error")
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7, ncol=2)
+        axes[-1, 0].set_xlabel("time [s]")
+        fig.suptitle(f"Error envelopes: percentile bands over the first {n_envelope} samples")
+        figs.append(("Error envelopes", save(fig, out / "error_envelopes.png").name))
+
+    # Metric against the inputs it depends on most (by rank correlation), for the first controller.
+    inputs = input_table(first)
+    ok = ~first.failed
+    m0 = _scalar(first, metric)
+    rho = {k: spearman(v[ok], m0[ok]) for k, v in inputs.items() if ok.sum() > 2}
+    top = sorted(rho, key=lambda k: -abs(rho[k]))[:3]
+    if top:
+        fig, axes = new_figure(1, len(top), width=4 * len(top), row_height=3.2, sharex=False)
+        for ax, k in zip(axes[0], top):
+            for mc in results:
+                okc = ~mc.failed
+                ax.scatter(inputs[k][okc], _scalar(mc, metric)[okc], s=4, alpha=0.4, label=mc.controller)
+            ax.set_xlabel(k)
+            ax.set_ylabel(metric.upper())
+            ax.set_title(f"Spearman ρ = {rho[k]:+.2f} ({first.controller})", fontsize=9)
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7, markerscale=3)
+        fig.suptitle(f"{metric.upper()} against the most influential inputs")
+        figs.append(("Metric against the top inputs", save(fig, out / "metric_vs_inputs.png").name))
+
+    lines = [f"# Monte-Carlo report: {title or first.scenario}", "",
+             f"{first.n} samples, seed {first.seed}; every controller on the same samples (common "
+             f"random numbers). Success criterion: {first.success_text or 'no divergence'}.", "",
+             f"| controller | success | Wilson 95 % | Clopper-Pearson 95 % | diverged | {metric} mean | "
+             "p50 | p95 | p99 | CVaR95 | worst |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    from jaxsmc.stats import clopper_pearson_interval, cvar
+
     for mc in results:
         s = summaries[mc.controller]
-        v = np.asarray(mc.metrics[metric]).reshape(mc.n, -1).sum(axis=1)[~mc.failed]
+        v = _scalar(mc, metric)[~mc.failed]
         q = np.percentile(v, [50, 95, 99]) if v.size else [np.nan] * 3
         lo, hi = s["success"]["wilson95"]
-        lines.append(f"| {mc.controller} | {s['success']['rate']:.3f} | [{lo:.3f}, {hi:.3f}] | "
-                     f"{s['n_failed']} | {v.mean() if v.size else np.nan:.4g} | {q[0]:.4g} | "
-                     f"{q[1]:.4g} | {q[2]:.4g} | {v.max() if v.size else np.nan:.4g} |")
-    lines += ["", f"![{metric} distribution]({fig_name})", ""]
-    failures = [(mc.controller, i, int(mc.fail_step[i])) for mc in results
-                for i in np.flatnonzero(mc.failed)[:20]]
-    if failures:
-        lines += ["## Diverged samples (first 20 per controller)", "",
-                  "| controller | sample | failed at step |", "|---|---|---|"]
-        lines += [f"| {c} | {i} | {k} |" for c, i, k in failures]
-        lines += ["", "Replay one with `js.monte_carlo` on that index or from its inputs in the CSV.", ""]
+        clo, chi = clopper_pearson_interval(s["success"]["count"], mc.n)
+        lines.append(f"| {mc.controller} | {s['success']['rate']:.4f} | [{lo:.4f}, {hi:.4f}] | "
+                     f"[{clo:.4f}, {chi:.4f}] | {s['n_failed']} | "
+                     f"{v.mean() if v.size else np.nan:.4g} | {q[0]:.4g} | {q[1]:.4g} | {q[2]:.4g} | "
+                     f"{cvar(v) if v.size else np.nan:.4g} | {v.max() if v.size else np.nan:.4g} |")
+    if len(results) > 1:
+        from jaxsmc.compare import Comparison
+
+        comp = Comparison({mc.controller: mc for mc in results}, first.controller)
+        lines += ["", f"## Paired comparison against {first.controller}", "",
+                  f"Δ = {metric}(controller) − {metric}({first.controller}) per sample, over samples "
+                  "where neither diverged; negative means better than the baseline.", "",
+                  comp.table(metric)]
+    if sensitivity is not None:
+        lines += ["", f"## Sensitivity of {sensitivity.objective} ({first.controller})", "",
+                  "Gradient index: mean ∂metric/∂input × σ(input), through the rollout with "
+                  "`jax.grad`; rank: Spearman ρ over the same samples.", "",
+                  "| input | gradient index | rank correlation | same sign |", "|---|---|---|---|"]
+        lines += [f"| {r['input']} | {r['gradient_index']:+.4g} | {r['rank_correlation']:+.3f} | "
+                  f"{'yes' if r['agree_in_sign'] else 'no'} |" for r in sensitivity.table()]
+    if worst is not None:
+        lines += ["", f"## Worst case of {worst.objective} ({first.controller})", "",
+                  f"Projected gradient ascent: {worst.metric:.4g}; random search with the same "
+                  f"{worst.rollouts} rollouts: {worst.random_metric:.4g}.", "",
+                  "| input | gradient worst case | random-search worst |", "|---|---|---|"]
+        lines += [f"| {n} | {a:.5g} | {b:.5g} |" for n, a, b in
+                  zip(worst.names, worst.values, worst.random_values)]
+    for heading, f in figs:
+        lines += ["", f"## {heading}", "", f"![{heading}]({f})"]
+    lines += ["", "## Failures", ""]
+    fail_rows = [(mc, i) for mc in results for i in np.flatnonzero(~mc.success)[:10]]
+    if not fail_rows:
+        lines.append("No sample failed the criterion.")
+    else:
+        keys = top or list(inputs)[:3]
+        lines += ["Unsuccessful samples (first 10 per controller), with their most influential "
+                  "inputs; replay one with `js.simulate(sampler(jax.random.fold_in(jax.random.key("
+                  f"{first.seed}), i), scenario))`.", "",
+                  "| controller | sample | diverged at step | " + " | ".join(keys) + " |",
+                  "|---|---|---|" + "---|" * len(keys)]
+        for mc, i in fail_rows:
+            step = int(mc.fail_step[i]) if mc.fail_step[i] >= 0 else "—"
+            lines.append(f"| {mc.controller} | {i} | {step} | "
+                         + " | ".join(f"{inputs[k][i]:.4g}" for k in keys) + " |")
+        counts = ", ".join(f"{mc.controller}: {int((~mc.success).sum())}" for mc in results)
+        lines += ["", f"Unsuccessful per controller: {counts}."]
+    lines += ["", "## Files", "", f"Per-sample tables: {', '.join(tables)}; inputs: {inputs_file}; "
+              "statistics: summary.json.", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

@@ -1,0 +1,86 @@
+"""Controller comparison on common random numbers: every controller meets the same samples, so
+differences are paired (sample by sample) and their intervals are far tighter than those of two
+independent means."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from jaxsmc.montecarlo import MonteCarloResult, monte_carlo
+from jaxsmc.stats import paired_difference
+
+__all__ = ["compare", "Comparison"]
+
+
+def _scalar(mc: MonteCarloResult, metric: str) -> np.ndarray:
+    if metric not in mc.metrics:
+        raise ValueError(f"unknown metric {metric!r}; metrics are {sorted(mc.metrics)}")
+    return np.asarray(mc.metrics[metric], dtype=np.float64).reshape(mc.n, -1).sum(axis=1)
+
+
+@dataclasses.dataclass
+class Comparison:
+    """``results[controller]``: MonteCarloResult on the same samples; ``baseline``: the controller the
+    others are compared against."""
+
+    results: dict
+    baseline: str
+
+    def paired(self, metric: str = "iae", level: float = 0.95) -> dict:
+        """For each controller c ≠ baseline: mean of metric(c) − metric(baseline) over the samples
+        where neither diverged, with its interval (negative: c is better)."""
+        base = self.results[self.baseline]
+        out = {}
+        for name, mc in self.results.items():
+            if name == self.baseline:
+                continue
+            ok = ~mc.failed & ~base.failed
+            out[name] = paired_difference(_scalar(mc, metric)[ok], _scalar(base, metric)[ok], level)
+        return out
+
+    def paired_success(self, level: float = 0.95) -> dict:
+        """Difference of success rates (c − baseline), paired per sample."""
+        base = self.results[self.baseline].success.astype(float)
+        return {name: paired_difference(mc.success.astype(float), base, level)
+                for name, mc in self.results.items() if name != self.baseline}
+
+    def table(self, metric: str = "iae") -> str:
+        rows = ["| controller | success | mean " + metric + f" | Δ vs {self.baseline} (95 % CI) | "
+                "share of samples better |", "|---|---|---|---|---|"]
+        paired = self.paired(metric)
+        for name, mc in self.results.items():
+            v = _scalar(mc, metric)[~mc.failed]
+            if name == self.baseline:
+                rows.append(f"| {name} | {mc.success.mean():.3f} | {v.mean():.4g} | (baseline) | |")
+            else:
+                d = paired[name]
+                rows.append(f"| {name} | {mc.success.mean():.3f} | {v.mean():.4g} | "
+                            f"{d['mean']:+.4g} [{d['ci'][0]:+.4g}, {d['ci'][1]:+.4g}] | "
+                            f"{d['share_a_better']:.3f} |")
+        return "\n".join(rows)
+
+
+def compare(scenario, controllers=None, n: int = 1024, seed: int = 0, baseline: str | None = None,
+            **kwargs) -> Comparison:
+    """Run ``controllers`` (default: all of the scenario's) on the same ``n`` samples.
+
+    ``baseline`` defaults to the scenario's own controller (the paper's); kwargs go to monte_carlo
+    (``out`` is taken as a parent folder: one subfolder per controller).
+    """
+    from jaxsmc import scenarios
+
+    sc = scenarios.get(scenario) if isinstance(scenario, str) else scenario
+    names = list(controllers) if controllers else [c for c, _ in sc.controllers]
+    for c in names:
+        sc.controller_named(c)
+    baseline = baseline or (sc.controller.name if sc.controller.name in names else names[0])
+    if baseline not in names:
+        raise ValueError(f"baseline {baseline!r} is not among the compared controllers {names}")
+    out = kwargs.pop("out", None)
+    results = {}
+    for c in names:
+        sub = None if out is None else f"{out}/{c}"
+        results[c] = monte_carlo(sc.replace(controller=c), n=n, seed=seed, out=sub, **kwargs)
+    return Comparison(results, baseline)
