@@ -45,6 +45,7 @@ jax.tree_util.register_dataclass(
 class Trajectory:
     """A logged rollout on the host: ``t`` (n,), ``x`` (n, nx), ``u`` (n, nu), ``e``/``r`` (n, ne),
     ``s`` (n, ns) sliding variables when the controller exposes them, ``ref`` (pytree of (n, ...)),
+    ``u_cmd`` (n, nc) the controller's output before the actuator stage, ``actuator`` its state,
     ``metrics`` (dict of arrays) and ``fail_step`` (−1: no failure). Row j is time j·log_every·dt; the
     last row is t_final. ``u[j]`` is the input applied from ``t[j]`` on.
     """
@@ -56,6 +57,8 @@ class Trajectory:
     r: np.ndarray
     s: np.ndarray | None
     ref: Any
+    u_cmd: np.ndarray
+    actuator: Any
     metrics: dict
     fail_step: int
     scenario: Scenario
@@ -100,7 +103,7 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
     e_probe = plant.error(x0, ref0, p)
     acc0 = acc_fns.init(e_probe.shape[-1], jnp.shape(u_probe)[-1], dtype)
 
-    def integration_step(carry, cstate, log):
+    def integration_step(carry, cstate, log, held):
         k, x, u, acc, fail = carry
         t = time(k)
         ref = sc.reference(t, x, rp)
@@ -111,7 +114,7 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
         alive = fail < 0
         ok = jnp.all(jnp.isfinite(x_new)) & plant.within_bounds(x_new, p)
         fail = jnp.where(alive & ~ok, k, fail)
-        rec = _record(sc, cstate, t, x, u, ref, e, r) if log else None
+        rec = _record(sc, cstate, t, x, u, ref, e, r, held) if log else None
         x = jnp.where(alive & ok, x_new, x)
         acc = _tree_where(alive, acc_new, acc)
         return (k + 1, x, u, acc, fail), rec
@@ -128,8 +131,9 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
         cstate = _tree_where(alive, cstate_new, cstate)
         astate = _tree_where(alive, astate_new, astate)
         u = jnp.where(alive, u_new, u)
+        held = (jnp.where(alive, u_cmd, jnp.zeros_like(u_cmd)), astate)
         (k, x, u, acc, fail), recs = jax.lax.scan(
-            lambda c, _: integration_step(c, log_cstate, log), (k, x, u, acc, fail), length=kc)
+            lambda c, _: integration_step(c, log_cstate, log, held), (k, x, u, acc, fail), length=kc)
         return (k, x, cstate, astate, u, acc, fail), recs
 
     def flat_periods(c, m):
@@ -169,19 +173,22 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
 
         carry, recs = jax.lax.scan(log_block, carry0, length=n_steps // block)
         recs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
-        k, x, cstate, _, u, _, _ = carry
+        k, x, cstate, astate, u, _, _ = carry
         t_end = time(k)
         ref = sc.reference(t_end, x, rp)
         e = plant.error(x, ref, p)
-        last = _record(sc, cstate, t_end, x, u, ref, e, _command(plant, x, ref, p, e))
+        held = (recs["u_cmd"][-1], astate)
+        last = _record(sc, cstate, t_end, x, u, ref, e, _command(plant, x, ref, p, e), held)
         log = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), recs, last)
     k, x, cstate, _, u, acc, fail = carry
     return RolloutResult(acc_fns.finalize(acc, n_steps, dt), x, fail, log)
 
 
-def _record(sc, cstate, t, x, u, ref, e, r):
-    """One log row: the state at t and the input applied from t on (plus s when exposed)."""
-    rec = {"t": t, "x": x, "u": u, "e": e, "r": r, "ref": ref}
+def _record(sc, cstate, t, x, u, ref, e, r, held):
+    """One log row: the state at t, the input applied from t on, the controller's command and the
+    actuator state behind it (plus the sliding variables when the controller exposes them)."""
+    u_cmd, astate = held
+    rec = {"t": t, "x": x, "u": u, "e": e, "r": r, "ref": ref, "u_cmd": u_cmd, "actuator": astate}
     if sc.controller.surface is not None:
         y = sc.plant.output(x, sc.params)
         rec["s"] = sc.controller.surface(sc.gains, sc.model, cstate, t, y, ref)
@@ -196,6 +203,7 @@ def simulate(sc: Scenario, log_every: int | None = 1, metrics=DEFAULT_METRICS) -
     log = jax.tree_util.tree_map(np.asarray, res.log)
     return Trajectory(
         t=log["t"], x=log["x"], u=log["u"], e=log["e"], r=log["r"], s=log.get("s"), ref=log["ref"],
+        u_cmd=log["u_cmd"], actuator=log["actuator"],
         metrics=jax.tree_util.tree_map(np.asarray, res.metrics), fail_step=int(res.fail_step),
         scenario=sc,
     )
