@@ -16,7 +16,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 demo: $(STAMP)
-	$(BIN)/python studies/demo.py --out out/demo
+	$(BIN)/python studies/lv_montecarlo.py --samples 512 --out out/demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check jaxsmc tests studies notebooks

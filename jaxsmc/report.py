@@ -137,7 +137,7 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
                 col = f"C{j}"
                 ax.fill_between(ev["t"], ev["p5"][:, i], ev["p95"][:, i], color=col, alpha=0.2)
                 ax.plot(ev["t"], ev["p50"][:, i], color=col, lw=1, label=f"{c} median, 5-95 %")
-            ax.set_ylabel(f"|{names[i]}| error")
+            ax.set_ylabel(f"|{names[i]} error| [rad]")
             ax.set_yscale("log")
             ax.grid(alpha=0.3)
         axes[0, 0].legend(fontsize=7, ncol=2)

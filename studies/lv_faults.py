@@ -40,7 +40,7 @@ def run(name, controller, smoke):
     sc = js.scenarios.get(name, controller=controller)
     onsets = SCENARIOS[name]
     if smoke:  # the first fault only, and a short run around it
-        sc = sc.replace(t_final=23.0)
+        sc = sc.replace(t_final=21.0)
         onsets = onsets[:1]
     return js.simulate(sc, log_every=20, metrics=metrics_for(onsets)), onsets
 

@@ -53,7 +53,23 @@ def test_flexarm_study_smoke(tmp_path):
         assert png.stat().st_size > 10_000
 
 
-def test_demo_smoke(tmp_path):
-    r = _study("demo.py", tmp_path)
+def test_lv_faults_study_smoke(tmp_path):
+    _study("lv_faults.py", tmp_path)
+    res = json.loads((tmp_path / "results.json").read_text())
+    for key in ("peak_error_deg", "peak_error_rad", "iae"):
+        for sc in ("lv-multi-fault", "lv-timevarying-fault"):
+            assert set(res[key][sc]) == {"adaptive-sta", "sta", "smc", "smc-bl"}
+            assert set(res[key][sc]["smc"]) == {"roll", "yaw", "pitch"}
+    assert "max" in res["peak_error_rad"]["lv-multi-fault"]["sta"]["pitch"]
+    assert set(res["chattering"]["lv-multi-fault"]) == {"adaptive-sta", "sta", "smc", "smc-bl"}
+    assert "0.004" in (tmp_path / "report.md").read_text()
+
+
+def test_lv_montecarlo_smoke_is_the_demo(tmp_path):
+    r = _study("lv_montecarlo.py", tmp_path)
     assert "report:" in r.stdout
-    assert (tmp_path / "report.md").exists() and (tmp_path / "summary.json").exists()
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert set(res["summary"]) == {"adaptive-sta", "sta", "smc", "smc-bl"}
+    report = (tmp_path / "report.md").read_text()
+    assert "Paired comparison" in report and "What drives failures" in report
+    assert "lv_montecarlo.py" in (ROOT / "Makefile").read_text()
