@@ -1,7 +1,7 @@
-"""Closed-loop performance metrics, each as a streaming accumulator and as the matching pure function.
+"""Closed-loop performance metrics, each a streaming accumulator and the matching pure function.
 
-Signals are sampled on ``t_k = k·dt``, k = 0..N−1 (left rectangle rule): tracking error ``e (N, n_e)``,
-commanded output ``r (N, n_e)`` (output ``y = e + r``), control ``u (N, n_u)``. See
+Signals are sampled on ``t_k = k·dt``, k = 0..N−1 (left rectangle rule): tracking error
+``e (N, n_e)``, commanded output ``r (N, n_e)`` (output ``y = e + r``), control ``u (N, n_u)``. See
 ``jaxsmc.metrics.accumulator`` for the protocol (``init/update/finalize`` and ``evaluate``).
 
 Keys (per error component (n_e,) or per control channel (n_u,)):

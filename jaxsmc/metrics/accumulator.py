@@ -1,15 +1,15 @@
 """The metric protocol: one settings object, a streaming accumulator and the matching pure form.
 
-A rollout samples its signals on the grid ``t_k = k·dt``, ``k = 0..N−1`` (left rectangle rule: ``u_k``
-acts over ``[t_k, t_k + dt)``), with ``e_k`` the tracking error (n_e,), ``r_k`` the commanded output
-(n_e,) — so the output is ``y_k = e_k + r_k`` — and ``u_k`` the control (n_u,).
+A rollout samples its signals on the grid ``t_k = k·dt``, ``k = 0..N−1`` (left rectangle rule:
+``u_k`` acts over ``[t_k, t_k + dt)``), with ``e_k`` the tracking error (n_e,), ``r_k`` the
+commanded output (n_e,) — so the output is ``y_k = e_k + r_k`` — and ``u_k`` the control (n_u,).
 
 Every metric is a frozen (hashable, static) dataclass holding only settings, with
 
-- ``init(n_e, n_u, dtype) -> acc``: a pytree of arrays whose size never depends on N, so it rides in a
-  ``lax.scan`` carry;
+- ``init(n_e, n_u, dtype) -> acc``: a pytree of arrays whose size never depends on N, so it rides
+  in a ``lax.scan`` carry;
 - ``update(acc, k, t, e, r, u, dt) -> acc``: fold in sample ``k`` (``k`` may be traced);
-- ``finalize(acc, n_steps, dt) -> dict``: the metric values (``n_steps`` and ``dt`` are Python numbers);
+- ``finalize(acc, n_steps, dt) -> dict``: the metric values (``n_steps``, ``dt``: Python numbers);
 - ``evaluate(t, e, r, u, dt) -> dict``: the pure form over whole arrays ``t (N,)``, ``e (N, n_e)``,
   ``r (N, n_e)``, ``u (N, n_u)``; it gives the same dict as streaming the same samples.
 
@@ -53,7 +53,7 @@ def _static_int(name: str, value) -> int:
 
 
 def concrete_float(value):
-    """``value`` as a Python float when it is concrete, None when it is traced (checks skip tracers)."""
+    """``value`` as a Python float when concrete, None when traced (checks skip tracers)."""
     if isinstance(value, jax.core.Tracer):
         return None
     return float(value)
@@ -73,7 +73,7 @@ class Metric:
         raise NotImplementedError
 
     def update(self, acc, k, t, e, r, u, dt):
-        """Fold sample ``k`` (time ``t``, error ``e``, command ``r``, control ``u``) into ``acc``."""
+        """Fold sample ``k`` (time ``t``, error ``e``, command ``r``, control ``u``) in ``acc``."""
         dtf = concrete_float(dt)  # a Python float is weakly typed: no promotion of float32 signals
         return _cast_like(self._update(acc, k, t, e, r, u, dt if dtf is None else dtf), acc)
 
@@ -86,7 +86,7 @@ class Metric:
 
 def _merge(dicts, names) -> dict[str, jax.Array]:
     out: dict[str, jax.Array] = {}
-    for d, name in zip(dicts, names):
+    for d, name in zip(dicts, names, strict=True):
         clash = sorted(set(d) & set(out))
         if clash:
             raise ValueError(f"metric {name!r} repeats the key {clash[0]!r}; keys must be unique")
@@ -112,16 +112,18 @@ class MetricSet(Metric):
         return tuple(m.init(n_e, n_u, dtype) for m in self.metrics)
 
     def _update(self, acc, k, t, e, r, u, dt):
-        return tuple(m.update(a, k, t, e, r, u, dt) for m, a in zip(self.metrics, acc))
+        return tuple(m.update(a, k, t, e, r, u, dt) for m, a in zip(self.metrics, acc, strict=True))
 
     def finalize(self, acc, n_steps, dt):
         return _merge(
-            [m.finalize(a, n_steps, dt) for m, a in zip(self.metrics, acc)],
+            [m.finalize(a, n_steps, dt) for m, a in zip(self.metrics, acc, strict=True)],
             [m.name for m in self.metrics],
         )
 
     def evaluate(self, t, e, r, u, dt):
-        return _merge([m.evaluate(t, e, r, u, dt) for m in self.metrics], [m.name for m in self.metrics])
+        return _merge(
+            [m.evaluate(t, e, r, u, dt) for m in self.metrics], [m.name for m in self.metrics]
+        )
 
 
 def streaming(metrics) -> MetricSet:
@@ -130,13 +132,14 @@ def streaming(metrics) -> MetricSet:
 
 
 def evaluate(metrics, t, e, r, u, dt) -> dict[str, jax.Array]:
-    """Pure form of ``streaming(metrics)`` over whole arrays ``t (N,)``, ``e, r (N, n_e)``, ``u (N, n_u)``."""
+    """Pure form of ``streaming(metrics)`` over whole arrays ``t (N,)``, ``e, r (N, n_e)``,
+    ``u (N, n_u)``."""
     return MetricSet(tuple(metrics)).evaluate(t, e, r, u, dt)
 
 
 def check_horizon(name: str, n_steps, dt) -> tuple[int, Any]:
-    """Validate the horizon of ``finalize``/pure forms; return ``(n_steps, dt)`` with a concrete dt as
-    a Python float, so that a NumPy float64 step never promotes float32 results (a traced dt is
+    """Validate the horizon of ``finalize``/pure forms; return ``(n_steps, dt)`` with a concrete dt
+    as a Python float, so that a NumPy float64 step never promotes float32 results (a traced dt is
     returned as is)."""
     n = _static_int(f"{name}: n_steps", n_steps)
     if n < 1:

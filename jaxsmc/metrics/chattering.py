@@ -1,14 +1,14 @@
 """Chattering indices of the control signal, per channel.
 
 - ``tv_rate``  (n_u,): total variation per second, Σ_{k=1}^{N−1} |u_k − u_{k−1}| / T with T = N·dt.
-- ``hf_share`` (n_u,): share of control energy above the cut-off, Σ_k v_k² / Σ_k u_k² with v = HPF(u)
-  (0 for an all-zero channel).
+- ``hf_share`` (n_u,): share of control energy above the cut-off, Σ_k v_k² / Σ_k u_k² with
+  v = HPF(u) (0 for an all-zero channel).
 
 The high-pass filter is the 2nd-order Butterworth, discretised by the bilinear transform with the
 cut-off pre-warped (``scipy.signal.butter(2, cutoff, 'high', fs=1/dt)``), run causally in transposed
-direct form II. It starts in the steady state of a constant input u_0 (``lfilter_zi`` scaled by u_0),
-as if u had been held at u_0 before t = 0: the initial value is not a jump, consistently with the
-total variation, which starts at k = 1. The streaming and the pure forms run the same recurrence.
+direct form II. It starts in the steady state of a constant input u_0 (``lfilter_zi`` times u_0), as
+if u had been held at u_0 before t = 0: the initial value is not a jump, consistently with the total
+variation, which starts at k = 1. The streaming and the pure forms run the same recurrence.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ __all__ = ["Chattering", "chattering_index", "butter2_highpass", "highpass"]
 
 
 def butter2_highpass(cutoff, dt):
-    """Coefficients ``(b0, b1, b2, a1, a2)`` (a0 = 1) of the bilinear 2nd-order Butterworth high-pass.
+    """Coefficients ``(b0, b1, b2, a1, a2)`` (a0 = 1) of the bilinear 2nd-order Butterworth HPF.
 
     With K = tan(π f_c dt) (pre-warping), the analogue s²/(s² + √2 ω s + ω²) becomes
     b = (1, −2, 1)/D, a1 = 2(K² − 1)/D, a2 = (1 − √2 K + K²)/D, D = 1 + √2 K + K².
@@ -35,7 +35,13 @@ def butter2_highpass(cutoff, dt):
     tan = jnp.tan if dtf is None else math.tan
     k = tan(math.pi * cutoff * (dt if dtf is None else dtf))
     d = 1.0 + math.sqrt(2.0) * k + k * k
-    return 1.0 / d, -2.0 / d, 1.0 / d, 2.0 * (k * k - 1.0) / d, (1.0 - math.sqrt(2.0) * k + k * k) / d
+    return (
+        1.0 / d,
+        -2.0 / d,
+        1.0 / d,
+        2.0 * (k * k - 1.0) / d,
+        (1.0 - math.sqrt(2.0) * k + k * k) / d,
+    )
 
 
 def _filter_init(coef, u0):
@@ -55,7 +61,7 @@ def _filter_step(coef, z, x):
 
 
 def highpass(u, cutoff, dt):
-    """HPF(u) along axis 0 of ``u (N, ...)``, started at rest under u_0 (see the module docstring)."""
+    """HPF(u) along axis 0 of ``u (N, ...)``, started at rest under u_0 (see the module doc)."""
     coef = butter2_highpass(cutoff, dt)
     _, v = jax.lax.scan(lambda z, x: _filter_step(coef, z, x), _filter_init(coef, u[0]), u)
     return v
@@ -64,7 +70,8 @@ def highpass(u, cutoff, dt):
 def _check_cutoff(cutoff, dt) -> None:
     if dt is not None and not cutoff < 0.5 / dt:
         raise ValueError(
-            f"chattering cutoff {cutoff} Hz must be below the Nyquist frequency 1/(2 dt) = {0.5 / dt:g} Hz"
+            f"chattering cutoff {cutoff} Hz must be below the Nyquist frequency "
+            f"1/(2 dt) = {0.5 / dt:g} Hz"
         )
 
 
@@ -120,7 +127,10 @@ class Chattering(Metric):
     def finalize(self, acc, n_steps, dt):
         n, dt = check_horizon(self.name, n_steps, dt)
         _check_cutoff(self.cutoff, concrete_float(dt))
-        return {"tv_rate": acc["tv"] / (n * dt), "hf_share": safe_div(acc["energy_hf"], acc["energy"])}
+        return {
+            "tv_rate": acc["tv"] / (n * dt),
+            "hf_share": safe_div(acc["energy_hf"], acc["energy"]),
+        }
 
     def evaluate(self, t, e, r, u, dt):
         return chattering_index(t, e, r, u, dt, cutoff=self.cutoff)

@@ -44,7 +44,7 @@ def integral_errors(t, e, r, u, dt) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class IntegralErrors(Metric):
-    """Streaming IAE, ISE, ITAE, ITSE (running rectangle sums) and MSE, MAE (from them at the end)."""
+    """Streaming IAE, ISE, ITAE, ITSE (running rectangle sums); MSE, MAE from them at the end."""
 
     name: ClassVar[str] = "integral"
 

@@ -1,24 +1,26 @@
-"""Lag of the output behind the command, by cross-correlation (the "time delay" of paper B, Table 4).
+"""Lag of the output behind the command by cross-correlation (the "time delay" of paper B, Table 4).
 
-Output ``y_k = e_k + r_k``, command ``r_k``. For each candidate shift ``j = 0..L−1`` (L = ``n_lags``,
-so the largest lag is (L−1)·dt), the pairs (y_k, r_{k−j}), k = j..N−1 (n_j = N − j pairs), give
+Output ``y_k = e_k + r_k``, command ``r_k``. For each candidate shift ``j = 0..L−1``
+(L = ``n_lags``, so the largest lag is (L−1)·dt), the pairs (y_k, r_{k−j}), k = j..N−1
+(n_j = N − j pairs), give
 
 - ``lag``      (n_e,): j*·dt with j* = argmax_j ρ_j, ρ_j the Pearson (mean-removed, normalised)
   correlation of y_k and r_{k−j} over those pairs;
-- ``lag_corr`` (n_e,): ρ_{j*}, how well the shifted command explains the output (0 when the command or
-  the output is constant over the window: then the lag is undefined and reported as 0);
-- ``lag_raw``  (n_e,): argmax_j of the textbook sum c_j = Σ_{k=j}^{N−1} y_k r_{k−j}, kept for reference.
+- ``lag_corr`` (n_e,): ρ_{j*}, how well the shifted command explains the output (0 when the
+  command or the output is constant over the window: then the lag is undefined and reported as 0);
+- ``lag_raw``  (n_e,): argmax_j of the textbook sum c_j = Σ_{k=j}^{N−1} y_k r_{k−j}, for reference.
   It favours small shifts (n_j falls with j) and is dominated by the means of y and r, so a command
   with a large offset gives 0; ``lag`` is the one to use.
 
 Ties go to the smallest shift. Only non-negative lags (output behind command) are searched.
 
-Numerics: neighbouring shifts of a slow command differ in ρ by ~(ω dt)²/2, below float32 resolution
-if ρ is formed as cov/(σ_y σ_r) from raw sums. Both forms shift y and r by r_0 (ρ is shift-invariant)
-and the streaming form accumulates the differences d_{k,j} = y_k − r_{k−j} (Σd, Σd²) per shift, and
-uses the exact identity 1 − ρ_j = (V_j − (σ_y − σ_r)²) / (2 σ_y σ_r) with V_j the variance of d_j;
-the window sums of y are the totals minus a prefix of the first L samples, those of r the totals
-minus a suffix held in the ring buffer of the last L command samples. Memory: O(L·n_e), not O(N).
+Numerics: neighbouring shifts of a slow command differ in ρ by ~(ω dt)²/2, below float32
+resolution if ρ is formed as cov/(σ_y σ_r) from raw sums. Both forms shift y and r by r_0 (ρ is
+shift-invariant); the streaming form accumulates the differences d_{k,j} = y_k − r_{k−j} (Σd, Σd²)
+per shift and uses the exact identity 1 − ρ_j = (V_j − (σ_y − σ_r)²) / (2 σ_y σ_r), V_j the
+variance of d_j. The window sums of y are the totals minus a prefix (the first L samples, kept),
+those of r the totals minus a suffix (the buffer of the last L command samples, which also gives
+r_{k−j}). Memory: O(L·n_e), not O(N); cost per step: O(L·n_e).
 The pure form uses the same identity with two-pass variances over the whole arrays (``lax.map``
 over j), so both forms resolve a one-sample shift in float32.
 """
@@ -40,6 +42,12 @@ __all__ = ["Lag", "command_lag"]
 def _tol(dtype):
     # a window whose variance is below this share of its mean square is constant up to rounding
     return 16 * jnp.finfo(dtype).eps
+
+
+def _normalise_n_lags(n_lags) -> int:
+    if isinstance(n_lags, bool) or int(n_lags) != n_lags or int(n_lags) < 1:
+        raise ValueError(f"lag n_lags must be an integer >= 1, got {n_lags!r}")
+    return int(n_lags)
 
 
 def _check_lags(n_lags: int, n_steps: int) -> None:
@@ -68,6 +76,7 @@ def _pick(rho, raw, dt):
 
 def command_lag(t, e, r, u, dt, n_lags=1) -> dict:
     """Pure lag of y = e + r behind r (each (n_e,)); see the module docstring."""
+    n_lags = _normalise_n_lags(n_lags)
     n, dt = check_horizon("command_lag", e.shape[0], dt)
     _check_lags(n_lags, n)
     c = r[0]
@@ -90,7 +99,12 @@ def command_lag(t, e, r, u, dt, n_lags=1) -> dict:
         rs = jnp.roll(rh, j, axis=0)
         d = e + (rh - rs)
         rho = _pearson_from_moments(
-            window_var(yh), window_mean(yh * yh), window_var(rs), window_mean(rs * rs), window_var(d), e.dtype
+            window_var(yh),
+            window_mean(yh * yh),
+            window_var(rs),
+            window_mean(rs * rs),
+            window_var(d),
+            e.dtype,
         )
         raw = jnp.sum(jnp.where(m, y * jnp.roll(r, j, axis=0), 0), axis=0)
         return rho, raw
@@ -105,22 +119,21 @@ def _exclusive_cumsum(x):
 
 @dataclasses.dataclass(frozen=True)
 class Lag(Metric):
-    """Streaming cross-correlation lag over shifts 0..n_lags−1 samples (see the module docstring)."""
+    """Streaming cross-correlation lag over shifts of 0..n_lags−1 samples (see the module doc)."""
 
     n_lags: int = 1
     name: ClassVar[str] = "lag"
 
     def __post_init__(self):
-        n = self.n_lags
-        if isinstance(n, bool) or int(n) != n or int(n) < 1:
-            raise ValueError(f"lag n_lags must be an integer >= 1, got {n!r}")
-        object.__setattr__(self, "n_lags", int(n))
+        object.__setattr__(self, "n_lags", _normalise_n_lags(self.n_lags))
 
     @classmethod
-    def up_to(cls, max_lag: float, dt: float) -> "Lag":
+    def up_to(cls, max_lag: float, dt: float) -> Lag:
         """Search lags 0, dt, ..., max_lag seconds (max_lag rounded to the grid)."""
         if not (math.isfinite(max_lag) and max_lag >= 0 and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"lag: need max_lag >= 0 and dt > 0, got max_lag={max_lag!r}, dt={dt!r}")
+            raise ValueError(
+                f"lag: need max_lag >= 0 and dt > 0, got max_lag={max_lag!r}, dt={dt!r}"
+            )
         return cls(n_lags=int(round(max_lag / dt)) + 1)
 
     def init(self, n_e, n_u, dtype):
@@ -128,7 +141,7 @@ class Lag(Metric):
         z = jnp.zeros((n_e,), dtype)
         return {
             "shift": z,
-            "ring": zl,  # ring[j] = r_{k−j} − r_0 after sample k
+            "ring": zl,  # ring[j] = r_{k−j} − r_0 after sample k (a shift register)
             "head": zl,  # y_k − r_0 for k < L
             "sum_d": zl,
             "sum_dd": zl,
@@ -176,7 +189,7 @@ class Lag(Metric):
         v_d = jnp.maximum(acc["sum_dd"] / nj - m_d * m_d, 0)
         rho = _pearson_from_moments(v_y, ms_y, v_r, ms_r, v_d, dtype)
         c = acc["shift"][None]
-        raw = 0.5 * (s_yy + s_rr - acc["sum_dd"]) + c * (s_y + s_r)
+        raw = 0.5 * (s_yy + s_rr - acc["sum_dd"]) + c * (s_y + s_r) + nj * c * c
         return _pick(rho, raw, dt)
 
     def evaluate(self, t, e, r, u, dt):

@@ -3,10 +3,10 @@
 - ``peak``         (n_e,):   max_k |e_k|
 - ``peak_windows`` (W, n_e): max |e_k| over the samples of window w = (t0, t1), in the order given.
 
-Window bounds are snapped to the sample grid with a half-step tolerance: sample k belongs to (t0, t1)
-when ``t0 − dt/2 < t_k < t1 + dt/2``, so a bound that sits on the grid always includes its sample
-whatever the rounding of ``t_k`` (float32 at long horizons). A window holding no sample of the run is
-an error (raised at trace time, where the horizon is known), not a silent 0.
+Window bounds are snapped to the sample grid with a half-step tolerance: sample k belongs to
+(t0, t1) when ``t0 − dt/2 < t_k < t1 + dt/2``, so a bound that sits on the grid always includes
+its sample whatever the rounding of ``t_k`` (float32 at long horizons). A window holding no sample
+of the run is an error (raised at trace time, where the horizon is known), not a silent 0.
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ def _check_windows(windows, n_steps, dt) -> None:
         kmax = min(n_steps - 1, math.ceil(t1 / dt + 0.5) - 1)
         if kmin > kmax:
             raise ValueError(
-                f"peak window ({t0}, {t1}) holds no sample of the run (samples 0..{last:g} s, dt={dt})"
+                f"peak window ({t0}, {t1}) holds no sample of the run "
+                f"(samples 0..{last:g} s, dt={dt})"
             )
 
 

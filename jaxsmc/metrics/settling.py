@@ -1,8 +1,8 @@
 """Settling time: when each error component enters its band for good.
 
-Band of component i: ``b_i = max(band_i, rel_band · |e_i(0)|)`` — an absolute band (units of e), or a
-fraction of the initial error (the classic 2 % criterion of a regulation transient), whichever is
-wider. Sample k is outside when ``|e_{i,k}| > b_i``; with k* the last outside sample,
+Band of component i: ``b_i = max(band_i, rel_band · |e_i(0)|)`` — an absolute band (units of e)
+or a fraction of the initial error (the classic 2 % criterion of a regulation transient), whichever
+is wider. Sample k is outside when ``|e_{i,k}| > b_i``; with k* the last outside sample,
 
     settling_time_i = t_{k*} + dt    (the next sample time: the error stays inside from there on),
 
@@ -31,10 +31,19 @@ def _normalise_band(band) -> float | tuple[float, ...]:
     return values if isinstance(band, (tuple, list)) else values[0]
 
 
+def _normalise_rel_band(rel_band) -> float:
+    rel = float(rel_band)
+    if not (math.isfinite(rel) and rel >= 0):
+        raise ValueError(f"settling rel_band must be finite and >= 0, got {rel_band!r}")
+    return rel
+
+
 def _band_array(band, n_e: int, dtype):
     b = jnp.asarray(band, dtype)
     if b.ndim and b.shape != (n_e,):
-        raise ValueError(f"settling band has {b.shape[0]} entries but the error has {n_e} components")
+        raise ValueError(
+            f"settling band has {b.shape[0]} entries but the error has {n_e} components"
+        )
     return jnp.broadcast_to(b, (n_e,))
 
 
@@ -42,6 +51,7 @@ def settling_time(t, e, r, u, dt, band=0.0, rel_band=0.02) -> dict:
     """Pure settling time (n_e,) of ``e (N, n_e)``; see the module docstring."""
     _, dt = check_horizon("settling_time", e.shape[0], dt)
     band = _normalise_band(band)
+    rel_band = _normalise_rel_band(rel_band)
     a = jnp.abs(e)
     b = jnp.maximum(_band_array(band, e.shape[1], a.dtype), rel_band * a[0])
     outside = a > b[None, :]
@@ -59,10 +69,7 @@ class SettlingTime(Metric):
 
     def __post_init__(self):
         object.__setattr__(self, "band", _normalise_band(self.band))
-        rel = float(self.rel_band)
-        if not (math.isfinite(rel) and rel >= 0):
-            raise ValueError(f"settling rel_band must be finite and >= 0, got {self.rel_band!r}")
-        object.__setattr__(self, "rel_band", rel)
+        object.__setattr__(self, "rel_band", _normalise_rel_band(self.rel_band))
 
     def init(self, n_e, n_u, dtype):
         return {
