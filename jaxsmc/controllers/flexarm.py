@@ -19,12 +19,15 @@ k_i1 |s|^½ sign(s) + k_i2 ∫ sign(s) dτ (SOSMC, eqs. (17)-(19)). The adaptive
 
 Decisions (see the report / docs/assumptions.md):
 - eq. (16) prints x4(b7 − a2 b10 + a2 c4); the derivation gives b9 (Z above).
-- eq. (33) prints "− k_i sign(s)"; that contradicts eqs. (15), (32), (35): the reaching term is +v_i.
+- eq. (33) prints "− k_i sign(s)"; that contradicts eqs. (15), (32), (35): the reaching term is
+  +v_i.
 - eq. (24)'s b̂1 law (γ1 s11 x3 a1), Ŵ = b̂5 + a2 b̂8 and Ŷ = … + c2 contradict eq. (38)-(40) and
   eq. (16); the Lyapunov-consistent forms (38) and the derived W, Y are used for both tasks.
 - eq. (23) uses k21 for the integral term; k22 (eq. (19)) is used.
 - The integral ∫ sign(s) and the estimates b̂ advance by explicit Euler over the control period,
   from the values at the sample (u uses the state before the update).
+- ``switching``: 'sign' (paper) or a boundary layer 'sat'/'tanh' of width phi for SMC and ASMC;
+  the sampled layer is stable only for k·dt/phi < 2, so phi defaults to 0.2 (k = 100, dt = 1 ms).
 - Initial estimates b̂(0): ``estimate_init="zero"`` (paper: the adaptive initial state has zeros
   after the plant states, "without need of model information") or ``"model"`` (nominal b's).
 """
@@ -78,7 +81,8 @@ def _check_task(task):
 
 @pytree_dataclass
 class _Surface:
-    """Surface gains of eqs. (13), (27)-(30): c1..c4 > 0, a11, a12, a21, a22 > 0, a11 ≠ a12, a21 ≠ a22."""
+    """Surface gains of eqs. (13), (27)-(30): c1..c4 > 0; a11, a12, a21, a22 > 0 with a11 ≠ a12
+    and a21 ≠ a22."""
 
     c1: float
     c2: float
@@ -126,7 +130,7 @@ class SMCGains(_Surface):
     phi: float = 0.2
 
     @classmethod
-    def default(cls, task="regulation") -> "SMCGains":
+    def default(cls, task="regulation") -> SMCGains:
         _check_task(task)
         return cls(**_SURFACE[task], **_K[task])
 
@@ -140,7 +144,8 @@ class SMCGains(_Surface):
 
 @pytree_dataclass
 class SOSMCGains(_Surface):
-    """Super-twisting SOSMC (eqs. (17)-(19)): k11, k21 (|s|^½ terms) and k12, k22 (∫sign terms) > 0."""
+    """Super-twisting SOSMC (eqs. (17)-(19)): k11, k21 (|s|^½ terms) and k12, k22 (∫sign terms),
+    all > 0."""
 
     k11: float
     k12: float
@@ -148,7 +153,7 @@ class SOSMCGains(_Surface):
     k22: float
 
     @classmethod
-    def default(cls, task="regulation") -> "SOSMCGains":
+    def default(cls, task="regulation") -> SOSMCGains:
         _check_task(task)
         return cls(**_SURFACE[task], **_K_STA[task])
 
@@ -171,7 +176,7 @@ class ASMCGains(_Surface):
     phi: float = 0.2
 
     @classmethod
-    def default(cls, task="regulation") -> "ASMCGains":
+    def default(cls, task="regulation") -> ASMCGains:
         _check_task(task)
         return cls(**_SURFACE[task], **_K[task], gamma=jnp.array(_GAMMA))
 
@@ -197,7 +202,7 @@ class ASOSMCGains(_Surface):
     estimate_init: str = static_field("zero")
 
     @classmethod
-    def default(cls, task="regulation") -> "ASOSMCGains":
+    def default(cls, task="regulation") -> ASOSMCGains:
         _check_task(task)
         return cls(**_SURFACE[task], **_K_STA[task], gamma=jnp.array(_GAMMA))
 
@@ -211,15 +216,16 @@ class ASOSMCGains(_Surface):
 
 @pytree_dataclass
 class FlexState:
-    """Controller state: ``z`` = ∫ sign(s11), ∫ sign(s12) (super-twisting laws), ``bhat`` = estimates
-    of (b1, b2, b4, b5, b7, b8, b9, b10) (adaptive laws); None where a law has no such state."""
+    """Controller state: ``z`` = ∫ sign(s11), ∫ sign(s12) (super-twisting laws), ``bhat`` =
+    estimates of (b1, b2, b4, b5, b7, b8, b9, b10) (adaptive laws); None where a law has none."""
 
     z: jnp.ndarray | None = None
     bhat: jnp.ndarray | None = None
 
 
 def sliding_terms(g, b, y, ref):
-    """(s, f, p) of eqs. (27)-(31): surfaces (s11, s12), drift brackets (f1, f2), input gains (p1, p2).
+    """(s, f, p) of eqs. (27)-(31): surfaces (s11, s12), drift brackets (f1, f2), input gains
+    (p1, p2).
 
     ``b`` is b1..b10 (nominal or with estimates substituted), ``y`` the full state, ``ref`` a
     ``Reference`` (x_d, ẋ_d, ẍ_d of the drive angles).
@@ -326,11 +332,12 @@ def _adaptive_surface(g, model, state, t, y, ref):
 
 # --- ASOSMC ---------------------------------------------------------------------------------------
 def _asosmc_init(g, model, t0, y0, ref0):
-    return FlexState(z=jnp.zeros((2,), y0.dtype), bhat=_initial_estimates(g, model).astype(y0.dtype))
+    bhat = _initial_estimates(g, model).astype(y0.dtype)
+    return FlexState(z=jnp.zeros((2,), y0.dtype), bhat=bhat)
 
 
 def _asosmc_step(g, model, state, t, y, ref, dt):
-    """Eqs. (22)-(23) with eq. (38): u_i = −(f̂_i + k_i1 |s_i|^½ sign(s_i) + k_i2 ∫ sign(s_i))/p_i."""
+    """Eqs. (22)-(23) with eq. (38): u_i = −(f̂_i + k_i1 |s_i|^½ sign(s_i) + k_i2 ∫sign(s_i))/p_i."""
     s, f, p = sliding_terms(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
     v = _super_twisting(jnp.stack([g.k11, g.k21]), jnp.stack([g.k12, g.k22]), s, state.z)
     new = FlexState(z=state.z + dt * sw.sign(s), bhat=state.bhat + dt * _adaptation(g, s, y))

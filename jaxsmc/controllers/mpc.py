@@ -10,15 +10,20 @@ unconstrained minimiser of (Rs − Y)ᵀ Q̄ (Rs − Y) + ΔUᵀ R̄ ΔU is
     ΔU = (Φᵀ Q̄ Φ + R̄)⁻¹ Φᵀ Q̄ (Rs − F x_a(k))                                   (eq. (46)),
 of which the first move is applied (receding horizon), u(k) = u(k−1) + Δu(k).
 
-Decisions: the outputs are the two drive angles and the two deflections, y = (θ11, θ12, θ21, θ22)
-(Rs: desired angles, zero deflections, held over the horizon as the set-point form of eq. (46)); the
-paper's eq. (46) has unit output weights (Q̄ = I), here Q̄ = diag(q) per prediction step (q = 1
+Decisions: the outputs are the two drive angles and the two deflections, y = (θ11, θ12, θ21, θ22).
+Rs is the set point held over the horizon (paper: "the signal given for set point operation"):
+desired angles, zero deflections; ``preview="taylor"`` instead predicts the desired angles at the
+Np future samples from x_d, ẋ_d, ẍ_d (the feed-forward the sliding-mode laws already use). The
+paper's eq. (46) has unit output weights (Q̄ = I); here Q̄ = diag(q) per prediction step (q = 1
 recovers it) and R̄ = diag(r) per move. Np = 10, Nc = 2 (paper). The sampling time and weights are
-not in the paper: ts = 10 ms (the horizon then spans 0.1 s, about one period of the slowest
-flexible mode), q = (1, 1, 1, 1), r = (1e-3, 1e-3) A⁻² (small: the incremental form already penalises only
-moves). The gain matrices are computed once, in ``init`` (closed form, one 4×4 solve); each
-``step`` is two small matrix-vector products. When the control loop runs faster than ``ts`` the MPC
-updates every ``ts`` and holds its current in between (zero-order hold at ts).
+not in the paper: ts = 10 ms (the horizon spans 0.1 s, about one period of the slowest flexible
+mode), q = (1, 1, 1, 1), r = (1e-3, 1e-3) A⁻². At ts = 1 ms a 10-step horizon sees only 10 ms and
+the regulation does not settle in 10 s, or diverges for r >= 1e-2; ts = 10 ms with r = 1e-3
+settles it (errors < 1e-3 rad over the last second) at peak currents of 1.8 A and 4.7 A (SMC:
+1.4 A, 2.3 A). The gain matrices are computed
+once, in ``init`` (closed form, one 4×4 solve); each ``step`` is two small matrix-vector products.
+When the control loop runs faster than ``ts`` the MPC updates every ``ts`` and holds its current in
+between (zero-order hold at ts).
 """
 
 from __future__ import annotations
@@ -28,8 +33,14 @@ from jax.scipy.linalg import expm
 
 from jaxsmc.controllers.flexarm import TASKS
 from jaxsmc.plants.flexible_arm import command, linear_model
-from jaxsmc.pytree import check_choice, check_nonnegative, check_positive, check_shape
-from jaxsmc.pytree import pytree_dataclass, static_field
+from jaxsmc.pytree import (
+    check_choice,
+    check_nonnegative,
+    check_positive,
+    check_shape,
+    pytree_dataclass,
+    static_field,
+)
 from jaxsmc.sim.system import Controller
 
 __all__ = ["MPCGains", "MPCState", "MPC", "OUTPUTS", "discretise", "prediction_matrices"]
@@ -43,7 +54,7 @@ OUTPUTS = (0, 1, 4, 5)
 class MPCGains:
     """MPC weights and settings: ``q`` (4,) output weights (θ11, θ12, θ21, θ22), ``r`` (2,) weights
     on the current increments; static ``ts`` sampling time (s), ``np_`` prediction and ``nc``
-    control horizons."""
+    control horizons, ``preview`` 'setpoint' (paper) or 'taylor' (see the module docstring)."""
 
     q: jnp.ndarray
     r: jnp.ndarray
@@ -53,7 +64,7 @@ class MPCGains:
     preview: str = static_field("setpoint")
 
     @classmethod
-    def default(cls, task="regulation") -> "MPCGains":
+    def default(cls, task="regulation") -> MPCGains:
         check_choice("task", task, TASKS)
         return cls(q=jnp.ones((4,)), r=jnp.full((2,), 1e-3))
 
@@ -64,17 +75,19 @@ class MPCGains:
         check_positive("MPCGains.r", self.r)
         check_positive("MPCGains.ts", self.ts)
         check_choice("MPCGains.preview", self.preview, PREVIEWS)
-        if not (isinstance(self.nc, int) and isinstance(self.np_, int) and 1 <= self.nc <= self.np_):
+        horizons = isinstance(self.nc, int) and isinstance(self.np_, int)
+        if not (horizons and 1 <= self.nc <= self.np_):
             raise ValueError(
-                f"MPCGains.nc must be an integer with 1 <= nc <= np_ ({self.np_!r}), got {self.nc!r}"
+                f"MPCGains.nc must be an integer, 1 <= nc <= np_ ({self.np_!r}), got {self.nc!r}"
             )
         return self
 
 
 @pytree_dataclass
 class MPCState:
-    """``kx`` (2, 12) and ``kr`` (2, 4): first-move gains, Δu = kr r − kx x_a; ``x_prev`` the state at
-    the last MPC sample, ``u`` the current held, ``t_next`` the next MPC sample time."""
+    """``kx`` (2, 12) and ``kr`` (2, 4) (set point) or (2, 4 Np) (preview): first-move gains,
+    Δu = kr Rs − kx x_a; ``x_prev`` the state at the last MPC sample, ``u`` the current held,
+    ``t_next`` the next MPC sample time."""
 
     kx: jnp.ndarray
     kr: jnp.ndarray
@@ -84,7 +97,7 @@ class MPCState:
 
 
 def discretise(A, B, ts):
-    """Zero-order-hold (A_d, B_d) of ẋ = A x + B u at period ts (eq. (42)), via one matrix exponential."""
+    """Zero-order-hold (A_d, B_d) of ẋ = A x + B u at period ts (eq. (42)), by one expm."""
     n, m = B.shape
     M = jnp.zeros((n + m, n + m), A.dtype).at[:n, :n].set(A).at[:n, n:].set(B)
     E = expm(M * ts)

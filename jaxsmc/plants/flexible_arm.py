@@ -1,8 +1,9 @@
 """Two-link serial flexible manipulator (Quanser 2-DOF Serial Flexible Link), paper D eqs. (5)-(12).
 
 Each stage is a drive (hub) of inertia J_i1 with viscous friction B_i1, driven by a motor current
-I_i through the torque constant K_tgi, and a flexible link of inertia J_i2 joined to it by a torsional
-spring K_si (deflection damping B_22 on link 2; B_12 neglected as in the paper and Quanser's file).
+I_i through the torque constant K_tgi, and a flexible link of inertia J_i2 joined to it by a
+torsional spring K_si (deflection damping B_22 on link 2; B_12 neglected, as in the paper and in
+Quanser's file).
 Eliminating the accelerations from eqs. (5)-(6) gives eqs. (7)-(10) = (11)-(12) with
 
     b1 = B11/J11,  b2 = Ks1/J11,  b3 = Ktg1/J11,  b4 = Ks1 (J11 + J12)/(J11 J12),
@@ -17,7 +18,7 @@ deflection damping *as felt by drive 2* (reciprocal damper: B22h = B22; paper: B
 The ten b's fix the physical values up to one scale per stage (multiplying a stage's inertias,
 dampings, stiffness and torque constant by one factor leaves its b's unchanged); that scale is
 anchored at Quanser's drive inertias J11 and J21 (``physical_from_b``), so the defaults reproduce
-the paper's b's exactly and lie within 1e-4 of Quanser's values.
+the paper's b's exactly and lie within 2e-4 (relative) of Quanser's values.
 
 State (eq. (11)-(12) stacked): x = (θ11, θ12, θ̇11, θ̇12, θ21, θ22, θ̇21, θ̇22): drive angle, link
 deflection and their rates for stage 1, then stage 2. Input u = (I1, I2), motor currents (A).
@@ -129,7 +130,7 @@ class Params:
     dist_phase: jnp.ndarray = _vec(0.0, 0.0)
 
     @classmethod
-    def from_b(cls, b, J11=QUANSER_J11, J21=QUANSER_J21, **changes) -> "Params":
+    def from_b(cls, b, J11=QUANSER_J11, J21=QUANSER_J21, **changes) -> Params:
         """Parameters reproducing given b1..b10 (stage scales anchored at J11, J21)."""
         return cls(**physical_from_b(b, J11, J21), **changes)
 
@@ -172,7 +173,8 @@ def linear_model(p: Params):
 
 def disturbance(t, p: Params):
     """The matched current disturbance d(t) (A), shape (2,)."""
-    return jnp.asarray(p.dist_amp) * jnp.sin(jnp.asarray(p.dist_freq) * t + jnp.asarray(p.dist_phase))
+    amp, freq, phase = (jnp.asarray(v) for v in (p.dist_amp, p.dist_freq, p.dist_phase))
+    return amp * jnp.sin(freq * t + phase)
 
 
 def dynamics(t, x, u, p: Params):
