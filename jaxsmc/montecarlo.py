@@ -19,7 +19,6 @@ import jax
 import numpy as np
 
 from jaxsmc import __version__
-from jaxsmc.metrics import DEFAULT_METRICS
 from jaxsmc.sim.batch import run_batch
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.stats import describe, wilson_interval
@@ -146,7 +145,7 @@ def fingerprint(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metri
     parts = [__version__, jax.__version__, sc.name, sc.plant.name, sc.controller.name, sc.task,
              sc.integrator, repr(sc.dt), repr(sc.t_final), repr(sc.control_dt),
              _sampler_id(sampler), n, seed, chunk_size,
-             [getattr(m, "name", repr(m)) for m in metrics]]
+             [repr(m) for m in (sc.metric_set if metrics is None else metrics)]]
     h.update(json.dumps(parts, default=str).encode())
     for path, leaf in jax.tree_util.tree_flatten_with_path((sc.params, sc.model, sc.gains,
                                                             sc.ref_params, sc.x0))[0]:
@@ -186,7 +185,7 @@ def monte_carlo(
     out=None,
     resume: bool = False,
     progress: bool | None = None,
-    metrics=DEFAULT_METRICS,
+    metrics=None,
     devices=None,
 ) -> MonteCarloResult:
     """Run ``n`` dispersed samples of ``scenario`` (a Scenario or a registered name).

@@ -20,7 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.dispersion import Dispersion
-from jaxsmc.metrics import DEFAULT_METRICS
 from jaxsmc.objectives import describe as describe_objective
 from jaxsmc.objectives import objective
 from jaxsmc.sim.rollout import rollout
@@ -87,7 +86,7 @@ def _value_and_grads(sc, dispersion, obj, key, indices, metrics):
 
 
 def sensitivity(sc, dispersion: Dispersion, n: int = 256, seed: int = 0, metric="iae",
-                metrics=DEFAULT_METRICS, chunk_size: int = 64) -> SensitivityResult:
+                metrics=None, chunk_size: int = 64) -> SensitivityResult:
     """Gradient and rank-correlation sensitivity of ``metric`` to every entry of ``dispersion``.
 
     The samples are those of ``monte_carlo(sc, n, seed, sampler=dispersion)`` (same keys).

@@ -19,7 +19,6 @@ import numpy as np
 import optax
 
 from jaxsmc.dispersion import Dispersion
-from jaxsmc.metrics import DEFAULT_METRICS
 from jaxsmc.objectives import describe as describe_objective
 from jaxsmc.objectives import objective
 from jaxsmc.sim.rollout import rollout
@@ -75,7 +74,7 @@ def _ascent_step(sc, dispersion, obj, u, opt_state, mask, metrics, opt):
 
 
 def worst_case(sc, dispersion: Dispersion, metric="iae", n_starts: int = 16, steps: int = 25,
-               learning_rate: float = 0.05, seed: int = 0, metrics=DEFAULT_METRICS) -> WorstCaseResult:
+               learning_rate: float = 0.05, seed: int = 0, metrics=None) -> WorstCaseResult:
     """The sample of ``dispersion`` that maximises ``metric`` (see the module docstring)."""
     if not isinstance(dispersion, Dispersion):
         raise ValueError("worst_case needs a Dispersion (named inputs), not a plain sampler function")

@@ -23,6 +23,7 @@ from jaxsmc.controllers.flexarm import ASMC, ASOSMC, SMC, SOSMC
 from jaxsmc.controllers.mpc import MPC
 from jaxsmc.plants.flexible_arm import PLANT, Params, RefParams, reference
 from jaxsmc.scenarios import register
+from jaxsmc.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "DISPERSED",
     "SPREAD",
     "DIST_AMP_MAX",
+    "DISPERSION",
 ]
 
 CONTROLLERS = (("smc", SMC), ("sosmc", SOSMC), ("asmc", ASMC), ("asosmc", ASOSMC), ("mpc", MPC))
@@ -96,19 +98,28 @@ def tracking() -> Scenario:
     return _scenario("flexarm-tracking", "tracking", np.zeros(8), rp)
 
 
-def sample(key, sc: Scenario) -> Scenario:
-    """One Monte-Carlo draw of the true plant (see the module docstring); jittable."""
-    k_par, k_amp, k_phase = jax.random.split(key, 3)
-    p = sc.params
-    dtype = jnp.asarray(p.dist_amp).dtype
-    factors = jax.random.uniform(
-        k_par, (len(DISPERSED),), dtype, minval=1.0 - SPREAD, maxval=1.0 + SPREAD
-    )
-    changes = {name: getattr(p, name) * factors[i] for i, name in enumerate(DISPERSED)}
-    changes["B22h"] = p.B22h * factors[DISPERSED.index("B22")]
-    changes["dist_amp"] = jax.random.uniform(k_amp, (2,), dtype, minval=0.0, maxval=DIST_AMP_MAX)
-    changes["dist_phase"] = jax.random.uniform(k_phase, (2,), dtype, minval=0.0, maxval=2 * np.pi)
-    return sc.replace(params=p.replace(**changes))
+def _dispersion() -> Dispersion:
+    entries = [Uncertain(f"params.{name}", "uniform", 1.0 - SPREAD, 1.0 + SPREAD, mode="scale",
+                         tied=("params.B22h",) if name == "B22" else (),
+                         doc=f"{_DOC[name]} (± {SPREAD:.0%})")
+               for name in DISPERSED]
+    for i in range(2):
+        entries.append(Uncertain(f"params.dist_amp[{i}]", "uniform", 0.0, DIST_AMP_MAX, unit="A",
+                                 doc=f"disturbance current amplitude, joint {i + 1}"))
+        entries.append(Uncertain(f"params.dist_phase[{i}]", "uniform", 0.0, 2 * np.pi, unit="rad",
+                                 doc=f"disturbance phase, joint {i + 1}"))
+    return Dispersion(tuple(entries))
+
+
+_DOC = {"J11": "drive-1 inertia", "J12": "link-1 inertia", "J21": "drive-2 inertia",
+        "J22": "link-2 inertia", "Ks1": "link-1 stiffness", "Ks2": "link-2 stiffness",
+        "B11": "drive-1 damping", "B21": "drive-2 damping",
+        "B22": "link-2 damping (B22h keeps its ratio)"}
+
+#: The Monte-Carlo dispersion of both scenarios (``DISPERSION.table()`` lists it); the
+#: controllers' ``model`` stays nominal.
+DISPERSION = _dispersion()
+sample = DISPERSION  # sample(key, sc) -> sc, the registered sampler
 
 
 register(

@@ -13,7 +13,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxsmc.metrics import DEFAULT_METRICS
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.scenario import Scenario
 
@@ -37,13 +36,13 @@ def _one(sc, sampler, key, index, metrics, log_every):
 
 
 @partial(jax.jit, static_argnames=("sampler", "metrics", "log_every"))
-def batch_rollout(sc, sampler, key, indices, metrics=DEFAULT_METRICS, log_every=None):
+def batch_rollout(sc, sampler, key, indices, metrics=None, log_every=None):
     """Rollouts of samples ``indices`` (int array) -> (batched RolloutResult, sampled inputs)."""
     return jax.vmap(lambda i: _one(sc, sampler, key, i, metrics, log_every))(indices)
 
 
 @partial(jax.jit, static_argnames=("sampler", "metrics", "log_every"))
-def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=DEFAULT_METRICS, log_every=None):
+def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=None, log_every=None):
     """Every gain set (leading axis of ``gains``) on the same samples: results are (n_gains, n, ...)."""
 
     def per_gains(g):
@@ -54,7 +53,7 @@ def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=DEFAULT_METRIC
     return jax.vmap(per_gains)(gains)
 
 
-def run_batch(sc, sampler, key, indices, metrics=DEFAULT_METRICS, log_every=None, devices=None):
+def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=None):
     """``batch_rollout`` sharded over ``devices`` (default: all local ones); host NumPy results.
 
     The batch is padded (repeating the last index; dropped afterwards) to a multiple of the device

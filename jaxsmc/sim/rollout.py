@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.metrics import DEFAULT_METRICS, streaming
+from jaxsmc.metrics import streaming
 from jaxsmc.sim.integrators import INTEGRATOR_FNS
 from jaxsmc.sim.scenario import Scenario
 
@@ -76,8 +76,11 @@ def _command(plant, x, ref, p, e):
     return plant.command(x, ref, p) if plant.command is not None else jnp.zeros_like(e)
 
 
-def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None) -> RolloutResult:
-    """Simulate ``sc`` once (pure and jittable; ``metrics`` and ``log_every`` are static)."""
+def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> RolloutResult:
+    """Simulate ``sc`` once (pure and jittable; ``metrics`` and ``log_every`` are static).
+
+    ``metrics``: a tuple of streaming metrics; None: the scenario's own (``sc.metric_set``).
+    """
     plant, ctrl = sc.plant, sc.controller
     step_fn = INTEGRATOR_FNS[sc.integrator]
     dt, kc = sc.dt, sc.steps_per_control
@@ -88,7 +91,7 @@ def rollout(sc: Scenario, metrics=DEFAULT_METRICS, log_every: int | None = None)
     p, gains, model, rp = sc.params, sc.gains, sc.model, sc.ref_params
     x0 = jnp.asarray(sc.x0)
     dtype = x0.dtype
-    acc_fns = streaming(metrics)
+    acc_fns = streaming(sc.metric_set if metrics is None else metrics)
 
     def time(k):
         return k.astype(dtype) * dt
@@ -195,7 +198,7 @@ def _record(sc, cstate, t, x, u, ref, e, r, held):
     return rec
 
 
-def simulate(sc: Scenario, log_every: int | None = 1, metrics=DEFAULT_METRICS) -> Trajectory:
+def simulate(sc: Scenario, log_every: int | None = 1, metrics=None) -> Trajectory:
     """Validate and run ``sc`` once on the host; returns the logged ``Trajectory``."""
     sc.validate()
     n_log = log_every if log_every is not None else sc.n_steps

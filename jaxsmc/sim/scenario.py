@@ -34,7 +34,8 @@ class Scenario:
     None: every step), ``integrator`` ('rk4' | 'euler'), ``controllers`` (the names this plant
     accepts, mapped to their Controller), ``task`` (selects default gains, e.g. 'regulation'),
     ``success`` (a callable ``metrics dict -> bool array``, the per-scenario success criterion) and
-    ``success_text`` (that criterion in words, for reports).
+    ``success_text`` (that criterion in words, for reports) and ``metrics`` (the streaming metrics
+    this scenario accumulates; None: ``jaxsmc.metrics.DEFAULT_METRICS``).
     """
 
     params: Any
@@ -54,6 +55,7 @@ class Scenario:
     task: str = static_field("")
     success: Callable[..., Any] | None = static_field(None)
     success_text: str = static_field("")
+    metrics: tuple | None = static_field(None)
 
     # -- derived sizes ---------------------------------------------------------------------------
     @property
@@ -63,6 +65,12 @@ class Scenario:
     @property
     def steps_per_control(self) -> int:
         return 1 if self.control_dt is None else int(round(self.control_dt / self.dt))
+
+    @property
+    def metric_set(self) -> tuple:
+        from jaxsmc.metrics import DEFAULT_METRICS
+
+        return DEFAULT_METRICS if self.metrics is None else tuple(self.metrics)
 
     def controller_named(self, name: str) -> Controller:
         table = dict(self.controllers)
