@@ -21,9 +21,23 @@ from jaxsmc.plotting import new_figure, save  # noqa: E402
 
 TASKS = ("regulation", "tracking")
 CONTROLLERS = ("smc", "sosmc", "asmc", "mpc", "asosmc")
+COLORS = {c: f"C{k}" for k, c in enumerate(CONTROLLERS)}
 INDICES = ("iae", "ise", "itse", "itae", "mse", "mae")
 PAPER = ("ASOSMC best on every index in both tasks; improvement of ASOSMC over the others from "
          "31.4127 % (over ASMC) to 99.8490 % (over SMC). The paper prints no index table.")
+
+
+NOTES = """\
+- The paper gives no index table, no tracking trajectory, no disturbance and no MPC sampling time;
+  all four are our choices (docs/assumptions.md), and the ranking against MPC depends on them.
+- MPC runs at 10 ms on the nominal linear model with a 10-step horizon (100 ms of preview): a
+  well-damped linear controller for a linear plant, which the paper's MPC (whose settings are unknown)
+  evidently was not. Among the four sliding-mode laws the comparison is like for like.
+- In regulation the paper's surface (a1 = 0.1) leaves a lightly damped link-1 deflection mode
+  (−0.054 ± 16.1j, time constant ≈ 18 s) under SMC and SOSMC, which dominates their indices.
+- In tracking ASOSMC starts its parameter estimates at b̂ = 0 (the paper's "no model information");
+  its drive-2 error grows while the estimates converge, so SOSMC, which uses the nominal b's, is
+  better; with `estimate_init="model"` ASOSMC equals SOSMC to four digits."""
 
 
 def run_task(task: str, smoke: bool):
@@ -50,42 +64,46 @@ def improvement(ind: dict) -> dict:
 def figures(task: str, trs: dict, out: Path) -> list[str]:
     sc = next(iter(trs.values())).scenario
     names = sc.plant.state_names
+    panels = [("theta11", "link-1 drive angle θ11 [rad]", 0), ("theta21", "link-2 drive angle θ21 [rad]", 2),
+              ("theta12", "link-1 deflection θ12 [rad]", None), ("theta22", "link-2 deflection θ22 [rad]", None)]
     files = []
-    groups = {"states": list(range(len(names)))}
-    for group, idx in groups.items():
-        fig, axes = new_figure(len(idx) // 2, 2, width=11, row_height=2.0)
-        for j, i in enumerate(idx):
-            ax = axes[j // 2, j % 2]
-            for c, tr in trs.items():
-                ax.plot(tr.t, tr.x[:, i], label=c, lw=1)
-            ax.set_ylabel(names[i])
-            ax.grid(alpha=0.3)
-        for ax in axes[-1]:
-            ax.set_xlabel("time [s]")
-        axes[0, 0].legend(ncol=5, fontsize=7)
-        fig.suptitle(f"Flexible arm, {task}: drive angles, deflections and rates")
-        files.append(save(fig, out / f"flexarm_{task}_{group}.png").name)
+    fig, axes = new_figure(2, 2, width=11, row_height=2.6)
+    for j, (state, label, ref_col) in enumerate(panels):
+        ax = axes[j // 2, j % 2]
+        i = names.index(state)
+        if ref_col is not None:
+            first = next(iter(trs.values()))
+            ax.plot(first.t, first.r[:, ref_col], "k--", lw=1.2, label="reference")
+        for c, tr in trs.items():
+            ax.plot(tr.t, tr.x[:, i], label=c, lw=1, color=COLORS[c])
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    axes[0, 0].legend(ncol=3, fontsize=7)
+    fig.suptitle(f"Flexible arm, {task}: drive angles (top) and link deflections (bottom)")
+    files.append(save(fig, out / f"flexarm_{task}_positions.png").name)
     fig, axes = new_figure(2, 2, width=11, row_height=2.4)
     for c, tr in trs.items():
-        for i in range(tr.e.shape[1]):
-            axes[0, i % 2].plot(tr.t, tr.e[:, i], label=c, lw=1)
+        for i, comp in enumerate((0, 2)):  # drive-angle errors
+            axes[0, i].plot(tr.t, tr.e[:, comp], label=c, lw=1, color=COLORS[c])
         if tr.s is not None:
             for i in range(min(2, tr.s.shape[1])):
-                axes[1, i].plot(tr.t, tr.s[:, i], label=c, lw=1)
-    for i, en in enumerate(sc.plant.error_names[:2]):
-        axes[0, i].set_ylabel(f"error {en} [rad]")
+                axes[1, i].plot(tr.t, tr.s[:, i], label=c, lw=1, color=COLORS[c])
+    for i, comp in enumerate((0, 2)):
+        axes[0, i].set_ylabel(f"error of {sc.plant.error_names[comp]} [rad]")
         axes[1, i].set_ylabel(f"sliding variable s{i + 1}")
     for ax in axes.ravel():
         ax.grid(alpha=0.3)
     axes[0, 0].legend(ncol=5, fontsize=7)
     axes[1, 0].set_xlabel("time [s]")
     axes[1, 1].set_xlabel("time [s]")
-    fig.suptitle(f"Flexible arm, {task}: tracking errors and sliding surfaces")
+    fig.suptitle(f"Flexible arm, {task}: drive-angle errors and sliding surfaces (MPC has none)")
     files.append(save(fig, out / f"flexarm_{task}_surfaces.png").name)
     fig, axes = new_figure(2, 1, width=9, row_height=2.4)
     for c, tr in trs.items():
         for i in range(tr.u.shape[1]):
-            axes[i, 0].plot(tr.t, tr.u[:, i], label=c, lw=0.8)
+            axes[i, 0].plot(tr.t, tr.u[:, i], label=c, lw=0.8, color=COLORS[c])
     for i in range(axes.shape[0]):
         axes[i, 0].set_ylabel(f"u{i + 1} (motor current) [A]")
         axes[i, 0].grid(alpha=0.3)
@@ -112,7 +130,8 @@ def main():
     lines = [f"# Paper D: two-link flexible arm{' (smoke run)' if args.smoke else ''}", "",
              f"Paper's claim: {PAPER}", ""]
     for task in TASKS:
-        lines += [f"## {task.capitalize()}", "", "Indices (summed over both links' errors):", ""]
+        lines += [f"## {task.capitalize()}", "", "Indices (each summed over the four error components: "
+                  "both drive-angle errors and both link deflections):", ""]
         lines.append(md_table(["controller", *INDICES],
                               [[c, *[indices[task][c][k] for k in INDICES]] for c in CONTROLLERS]))
         lines += ["", "Improvement of ASOSMC over each controller [%] (positive: ASOSMC better):", ""]
@@ -125,6 +144,7 @@ def main():
                    + ", ".join(f"{k}: {v}" for k, v in best.items()))
         lines += ["", f"Measured: {verdict}.", ""]
         lines += [f"![{f}]({f})" for f in figs[task]] + [""]
+    lines += ["## Why the paper's ranking is or is not reproduced", "", NOTES, ""]
     (args.out / "report.md").write_text("\n".join(lines))
     print(f"report: {args.out / 'report.md'}")
 
