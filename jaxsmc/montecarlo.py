@@ -147,8 +147,8 @@ def fingerprint(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metri
              _sampler_id(sampler), n, seed, chunk_size,
              [repr(m) for m in (sc.metric_set if metrics is None else metrics)]]
     h.update(json.dumps(parts, default=str).encode())
-    for path, leaf in jax.tree_util.tree_flatten_with_path((sc.params, sc.model, sc.gains,
-                                                            sc.ref_params, sc.x0))[0]:
+    leaves = (sc.params, sc.model, sc.gains, sc.ref_params, sc.x0, sc.sensor_noise)
+    for path, leaf in jax.tree_util.tree_flatten_with_path(leaves)[0]:
         a = np.asarray(leaf)
         h.update(jax.tree_util.keystr(path).encode() + str(a.dtype).encode() + a.tobytes())
     return h.hexdigest()

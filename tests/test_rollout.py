@@ -83,3 +83,18 @@ def test_gradient_through_rollout_is_finite():
 
     g = jax.grad(cost)(sc.gains)
     assert np.isfinite(g.c) and np.isfinite(g.k) and (g.c != 0 or g.k != 0)
+
+
+def test_sensor_noise_is_reproducible_and_per_sample():
+    from jaxsmc.sim.batch import run_batch
+
+    clean = js.simulate(toy.scenario(), log_every=1)
+    noisy = toy.scenario(sensor_noise=jnp.array([0.01, 0.05]))
+    a, b = js.simulate(noisy, log_every=1), js.simulate(noisy, log_every=1)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert not np.allclose(a.x, clean.x)
+    assert abs(a.e[-1, 0]) < 0.1
+    res, _ = run_batch(noisy, toy.sampler, jax.random.key(0), np.arange(4))
+    assert len({float(v) for v in res.metrics["iae"][:, 0]}) == 4
+    with pytest.raises(ValueError, match="sensor_noise must be >= 0"):
+        js.simulate(toy.scenario(sensor_noise=jnp.array([-0.1, 0.0])))

@@ -12,13 +12,14 @@ Adaptive laws (explicit Euler over the control period, after δ is computed from
     d̂̇   = γ_d s                    eq. (20) prints d̂ = s; the proof needs the derivative
 with γ_P = γ_θ = γ_d = 1 (the paper's laws have no rates; they are gains here so they can be tuned).
 
-Fuzzy approximator (paper A gives no rules): Λ = [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d] (18 inputs), each divided
-by a scale (1 rad, 0.1 rad/s, 0.05 rad/s², as the paper's manoeuvre: 20° over ~20 s, peak rate
-≈ 0.05 rad/s, peak acceleration ≈ 0.014 rad/s²) so it is of order one. ẋ2 is not measured: Λ uses the
-model's prediction ẋ2 = f1 + f2 B δ from the previous control step (kept in the controller state).
-m = 9 rules with centres z_j = c_j·1, c_j ∈ {−2, −1.5, ..., 2}, and widths ζ_j = 2, shared by the three
-channels (eq. (28) gives each channel its own S_i, but with the same centres they coincide). Only
-the scalar S(Λ)ᵀS(Λ) ∈ [1/m, 1] enters the law (the single-parameter form of eq. (17)).
+Fuzzy approximator (paper A gives no rules): Λ = [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d] (18 inputs), each
+divided by a scale (1 rad, 0.1 rad/s, 0.05 rad/s², as the paper's manoeuvre: 20° over ~20 s, peak
+rate ≈ 0.05 rad/s, peak acceleration ≈ 0.014 rad/s²) so it is of order one. ẋ2 is not measured: Λ
+uses the model's prediction ẋ2 = f1 + f2 B δ from the previous control step (kept in the
+controller state). m = 9 rules with centres z_j = c_j·1, c_j ∈ {−2, −1.5, ..., 2}, and widths
+ζ_j = 2, shared by the three channels (eq. (28) gives each channel its own S_i; with the same
+centres they coincide). Only the scalar S(Λ)ᵀS(Λ) ∈ [1/m, 1] enters the law (the
+single-parameter form of eq. (17)).
 
 Plant-agnostic: ``make(terms_fn)``, see ``jaxsmc.controllers.smc``; ``terms`` also needs ``x1``,
 ``x2``, ``x1d``, ``dx1d``, ``g(v)`` and ``g_t(v)``.

@@ -15,7 +15,7 @@ __all__ = ["basis", "diagonal_rules"]
 
 
 def basis(lam, centres, widths):
-    """S(Λ) of eq. (10): shape (m,) for an input ``lam`` (q,), ``centres`` (m, q), ``widths`` (m,)."""
+    """S(Λ) of eq. (10), shape (m,): input ``lam`` (q,), ``centres`` (m, q), ``widths`` (m,)."""
     # ‖Λ − z_j‖² expanded: a matrix-vector product (a GEMM under vmap), 1.6× faster than
     # forming the (m, q) differences.
     d2 = jnp.sum(lam * lam) - 2.0 * (centres @ lam) + jnp.sum(centres * centres, axis=-1)
@@ -23,7 +23,7 @@ def basis(lam, centres, widths):
 
 
 def diagonal_rules(q: int, m: int = 9, span: float = 2.0, width: float = 2.0):
-    """``m`` rules with centres z_j = c_j·1 (c_j evenly spaced in [−span, span]) and widths ζ_j = width.
+    """``m`` rules: centres z_j = c_j·1 (c_j evenly spaced in [−span, span]), widths ζ_j = width.
 
     The usual choice in adaptive fuzzy control papers (every input partitioned alike); it expects
     inputs scaled to order one.

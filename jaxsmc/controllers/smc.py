@@ -1,9 +1,9 @@
-"""Classical sliding-mode control on paper A's surface: ``smc`` (sign) and ``smc-bl`` (boundary layer).
+"""Classical sliding-mode control on paper A's surface: ``smc`` (sign), ``smc-bl`` (boundary layer).
 
 Both use the surface of eq. (14), ``s = c e1 + e2``, and the equivalent control of the error system
 eq. (9): ``δ = (f2 B)⁻¹ (−c e2 − f1 + ẍ1d − k ⊙ sw(s))`` so that ``ṡ = −k ⊙ sw(s)`` on the nominal
-model, with ``sw = sign`` (``smc``) or ``sat(s/φ)`` (``smc-bl``, the boundary-layer law paper A cites
-as its ref. [8]).
+model, with ``sw = sign`` (``smc``) or ``sat(s/φ)`` (``smc-bl``, the boundary-layer law paper A
+cites as its ref. [8]).
 
 The controllers are plant-agnostic: ``make(terms_fn)`` binds them to a plant's error system,
 ``terms_fn(model, t, y, ref)`` returning an object with ``e1``, ``e2``, ``f1``, ``ddx1d`` and
@@ -23,7 +23,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsmc.controllers.switching import sat, sign
-from jaxsmc.pytree import check_positive, check_shape, check_choice, pytree_dataclass
+from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass
 from jaxsmc.sim.system import Controller
 
 __all__ = ["SMCGains", "SMCBLGains", "sliding_surface", "equivalent_term", "make", "make_bl",

@@ -1,4 +1,4 @@
-"""Plain super-twisting control ``sta`` on paper A's surface (eqs. (14)-(16) without the adaptive terms).
+"""Plain super-twisting control ``sta`` on paper A's surface (eqs. (14)-(16), no adaptive terms).
 
 ``δ = (f2 B)⁻¹ (−c e2 − f1 + ẍ1d − λ ⊙ |s|^½ sign(s) + ν)``, ``ν̇ = −α ⊙ sign(s)``: on the nominal
 model this is the reaching law eq. (15). ν advances by explicit Euler over the control period

@@ -8,10 +8,10 @@ State ``x = [φ, ψ, γ, ωφ, ωψ, ωγ]``: roll, yaw, pitch Euler angles (rad
   the standard form has det Z = secψ). Z is singular at ψ = ±90°, hence ``within_bounds``.
 - Rotational dynamics eq. (4): ``J ω̇ = −ω × J ω + B δ_f + D(t) − κ J̇ ω`` with J = diag(J(t)).
   ``J(t) = J0 ⊙ max(1 − rate·t, floor)`` models fuel use (default rate 0, the paper's constant J).
-  κ (``jdot_gain``) weights the ``−J̇ω`` term of d(Jω)/dt; default 0: for a rocket the exhaust carries
-  that momentum away (variable-mass Reynolds transport leaves only a small jet-damping torque), so
-  the quasi-rigid eq. (4) with J(t) is the standard model. Its size is J̇ω ≈ 0.3 %/s · 5.9·10⁷ ·
-  0.02 rad/s ≈ 4·10³ N·m, 10⁻⁴ of the control torques either way.
+  κ (``jdot_gain``) weights the ``−J̇ω`` term of d(Jω)/dt; default 0: for a rocket the exhaust
+  carries that momentum away (variable-mass Reynolds transport leaves only a small jet-damping
+  torque), so the quasi-rigid eq. (4) with J(t) is the standard model. Its size is
+  J̇ω ≈ 0.3 %/s · 5.9·10⁷ · 0.02 rad/s ≈ 4·10³ N·m, 10⁻⁴ of the control torques either way.
 - Control torque eq. (2): ``u = B δ_f``, ``B = −P diag(4R + 2r, 3(X_R − X_Z), 3(X_R − X_Z))``.
   The plant input is ``δ_f`` (rad), the equivalent deflection the engines actually produce; the
   actuator stage (``actuate``) turns the controller's command δ into it through the allocation and
@@ -29,22 +29,23 @@ import math
 
 import jax.numpy as jnp
 
-from jaxsmc.plants.lv_disturbance import Disturbance, torque as disturbance_torque
+from jaxsmc.plants.lv_disturbance import Disturbance
+from jaxsmc.plants.lv_disturbance import torque as disturbance_torque
 from jaxsmc.plants.lv_engines import (
-    ENGINE_NAMES,
-    N_ENGINES,
-    Q,
     ALLOCATION,
     ALLOCATION_PINV,
-    KIND_NAMES,
-    NONE,
     BIAS,
-    LOSS,
-    STUCK,
+    ENGINE_NAMES,
     FLOAT,
+    KIND_NAMES,
+    LOSS,
+    N_ENGINES,
+    NONE,
+    STUCK,
     EngineState,
     Fault,
     FaultSchedule,
+    Q,
     allocate,
     bias,
     engine_step,
@@ -115,7 +116,7 @@ class LVParams:
     rate_bound: float = 1.0
     limit_engines: bool = static_field(False)
 
-    def validate(self) -> "LVParams":
+    def validate(self) -> LVParams:
         check_finite("LVParams", self)
         for name in ("r", "R", "thrust", "inertia", "inertia_floor", "max_deflection", "max_rate",
                      "psi_limit", "rate_bound"):
@@ -243,7 +244,7 @@ def actuator_init(p: LVParams, x0):
 
 
 def actuate(t, u_cmd, astate, p: LVParams):
-    """Allocate the commanded δ to the engines, apply their faults (and limits): returns (δ_f, state)."""
+    """Allocate the commanded δ to the engines, apply their faults (and limits): (δ_f, state)."""
     limits = (p.max_deflection, p.max_rate) if p.limit_engines else None
     return engine_step(t, u_cmd, astate, p.faults, limits)
 
@@ -261,7 +262,7 @@ PLANT = Plant(
 )
 
 
-# -- reference ---------------------------------------------------------------------------------------
+# -- reference --------------------------------------------------------------------------------
 @pytree_dataclass
 class ReferenceParams:
     """Attitude command ``command`` (rad) smoothed by G(s) = wn²/(s + wn)² from rest at ``start``.
@@ -274,7 +275,7 @@ class ReferenceParams:
     command: jnp.ndarray = _vec(math.radians(-10.0), math.radians(10.0), math.radians(70.0))
     wn: float = 0.2
 
-    def validate(self) -> "ReferenceParams":
+    def validate(self) -> ReferenceParams:
         check_finite("ReferenceParams", self)
         check_positive("ReferenceParams.wn", self.wn)
         return self
@@ -301,7 +302,7 @@ def reference(t, x, rp: ReferenceParams) -> Reference:
     )
 
 
-# -- the controllers' error system, eq. (9) ----------------------------------------------------------
+# -- the controllers' error system, eq. (9) ----------------------------------------------------
 @pytree_dataclass
 class TrackingTerms:
     """What the sliding-mode laws need of eq. (9), from the controller's nominal model.

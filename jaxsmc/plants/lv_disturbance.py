@@ -10,15 +10,15 @@ Three parts, summed:
   a_c = a sin φ). Magnitude: a slosh mass m_s ≈ 10 t oscillating with amplitude A ≈ 5 cm at
   ≈ 0.7 Hz pushes the tank wall with m_s w² A ≈ 10 kN; on a 10-20 m arm from the centre of mass that
   is 1-2·10⁵ N·m about pitch and yaw (none about roll). Baffled tanks damp at ζ ≈ 0.01-0.03;
-- aerodynamic moment ``q(t) S d [C_m + C_s ⊙ sin w_g t + C_c ⊙ cos w_g t]`` (gusts) with a dynamic-pressure pulse
-  ``q(t) = q_max (1 − τ²)²`` for |τ| < 1, τ = (t − t_q)/w_q, else 0: zero at lift-off when
-  w_q ≤ t_q, peaking at max-q (25-40 kPa for large launchers, 50-70 s into the flight), and a
-  polynomial (no transcendental per RK4 stage). S and d are those of a 5 m core; the steady moment
-  coefficient C_m comes from wind shear (C_Nα ≈ 2.5 /rad at α ≈ 2°, centre of pressure ~1.5 d ahead
-  of the centre of mass: C_m ≈ 0.1 about pitch/yaw; roll asymmetry C_l ~ 10⁻³); gusts are one
-  harmonic with a phase per axis. At max-q that is ≈ 3·10⁵-5·10⁵ N·m about pitch/yaw, about 1 % of
-  the pitch channel's control authority per radian (3.6·10⁷ N·m/rad), i.e. under one degree of
-  equivalent deflection.
+- aerodynamic moment ``q(t) S d [C_m + C_s ⊙ sin w_g t + C_c ⊙ cos w_g t]`` (gusts) with a
+  dynamic-pressure pulse ``q(t) = q_max (1 − τ²)²`` for |τ| < 1, τ = (t − t_q)/w_q, else 0: zero
+  at lift-off when w_q ≤ t_q, peaking at max-q (25-40 kPa for large launchers, 50-70 s into the
+  flight), and a polynomial (no transcendental per RK4 stage). S and d are those of a 5 m core; the
+  steady moment coefficient C_m comes from wind shear (C_Nα ≈ 2.5 /rad at α ≈ 2°, centre of
+  pressure ~1.5 d ahead of the centre of mass: C_m ≈ 0.1 about pitch/yaw; roll asymmetry
+  C_l ~ 10⁻³); gusts are one harmonic (in-phase/quadrature per axis). At max-q that is
+  ≈ 3·10⁵-5·10⁵ N·m about pitch/yaw, about 1 % of the pitch channel's control authority per radian
+  (3.6·10⁷ N·m/rad), i.e. under one degree of equivalent deflection.
 
 One slosh and one gust frequency in in-phase/quadrature form cost one sin and one cos each for
 all three axes: transcendentals dominate this plant's cost per RK4 stage.
@@ -72,7 +72,7 @@ class Disturbance:
     slosh: bool = static_field(False)
     aero: bool = static_field(False)
 
-    def validate(self) -> "Disturbance":
+    def validate(self) -> Disturbance:
         check_finite("Disturbance", self)
         for name in ("amp", "freq", "phase", "slosh_sin", "slosh_cos", "cm", "gust_sin",
                      "gust_cos"):
@@ -90,7 +90,7 @@ def _harmonic(a_sin, a_cos, w, t):
 
 
 def torque(t, d: Disturbance):
-    """D(t) of eq. (4) (N·m, shape (3,)): the paper's sinusoid + optional sloshing and aerodynamics."""
+    """D(t) of eq. (4) (N·m, (3,)): the paper's sinusoid + optional sloshing and aerodynamics."""
     out = d.amp * jnp.sin(d.freq * t + d.phase)
     if d.slosh:
         decay = jnp.exp(-d.slosh_damping * d.slosh_freq * t)

@@ -1,9 +1,9 @@
-"""The launch vehicle's eight gimballed engines: allocation and per-engine actuator faults (paper A).
+"""The launch vehicle's eight gimballed engines: allocation and per-engine actuator faults (A).
 
 Engines are ordered as the columns of the allocation matrix ``A = [Q, Q]`` (eq. (1) of paper A, read
 as ``δ = Q δ^z + Q δ^x``): ``booster1..booster4`` (δ^z_1..4), then ``core1..core4`` (δ^x_1..4).
-The controller's three equivalent channels ``δ = [δφ, δψ, δγ]`` (roll, yaw, pitch) are split over the
-engines by the minimum-norm allocation ``δ_eng = A⁺ δ``; each engine then applies its fault
+The controller's three equivalent channels ``δ = [δφ, δψ, δγ]`` (roll, yaw, pitch) are split over
+the engines by the minimum-norm allocation ``δ_eng = A⁺ δ``; each engine then applies its fault
 
     δ_eng,f = ρ ⊙ δ_eng + θ(t)                     (per-engine form of eq. (7))
 
@@ -59,7 +59,7 @@ Q = np.array(
      [0.0, 0.5, 0.0, 0.5]]
 )
 ALLOCATION = np.concatenate([Q, Q], axis=1)  # (3, 8)
-# A Aᵀ = 2 Q Qᵀ = diag(1/2, 1, 1) (Q's rows are orthogonal), so A⁺ = Aᵀ diag(2, 1, 1): a closed form.
+# A Aᵀ = 2 Q Qᵀ = diag(1/2, 1, 1) (Q's rows are orthogonal): A⁺ = Aᵀ diag(2, 1, 1) in closed form.
 ALLOCATION_PINV = ALLOCATION.T * np.array([2.0, 1.0, 1.0])[None, :]  # (8, 3)
 
 # Fault kind codes (one fault per engine).
@@ -144,30 +144,32 @@ class FaultSchedule:
     efficiency: jnp.ndarray
 
     @classmethod
-    def none(cls) -> "FaultSchedule":
+    def none(cls) -> FaultSchedule:
         """The fault-free schedule."""
         return cls.of()
 
     @classmethod
-    def of(cls, *faults: Fault) -> "FaultSchedule":
-        """Pack faults (at most one per engine) into a schedule; engines not named are fault-free."""
+    def of(cls, *faults: Fault) -> FaultSchedule:
+        """Pack faults (at most one per engine) into a schedule; other engines are fault-free."""
         cols = {f.name: np.zeros(N_ENGINES) for f in dataclasses.fields(Fault)
                 if f.name not in ("engine", "kind")}
         cols["efficiency"][:] = 1.0
         kind = np.zeros(N_ENGINES, dtype=np.int32)
         for f in faults:
             if not isinstance(f, Fault):
-                raise ValueError(f"FaultSchedule.of takes lv.bias/loss/stuck/floating faults, got {f!r}")
+                raise ValueError(
+                    f"FaultSchedule.of takes lv.bias/loss/stuck/floating faults, got {f!r}")
             if kind[f.engine] != NONE:
                 raise ValueError(
-                    f"engine {ENGINE_NAMES[f.engine]} has two faults; a schedule holds one per engine"
+                    f"engine {ENGINE_NAMES[f.engine]} has two faults; a schedule holds one per "
+                    "engine"
                 )
             kind[f.engine] = f.kind
             for name in cols:
                 cols[name][f.engine] = getattr(f, name)
         return cls(kind=jnp.asarray(kind), **{k: jnp.asarray(v) for k, v in cols.items()})
 
-    def validate(self) -> "FaultSchedule":
+    def validate(self) -> FaultSchedule:
         for name in ("kind", "onset", "bias", "amp", "freq", "phase", "efficiency"):
             check_shape(f"FaultSchedule.{name}", getattr(self, name), (N_ENGINES,))
         check_finite("FaultSchedule", self)

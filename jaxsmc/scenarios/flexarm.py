@@ -55,6 +55,11 @@ SUCCESS_TEXT = "mean |θ11 − x_d1| and mean |θ21 − x_d2| over the run both 
 #: Parameters the sampler perturbs (each by its own factor) and the relative half-width.
 DISPERSED = ("J11", "J12", "J21", "J22", "Ks1", "Ks2", "B11", "B21", "B22")
 SPREAD = 0.2
+#: Initial drive-angle offsets (rad), and the largest sensor-noise standard deviations (rad): a
+#: 4096-count encoder quantises to 1.5e-3 rad (std ≈ 4.4e-4); strain gauges are noisier.
+X0_SPREAD = 0.02
+NOISE_ANGLE = 5e-4
+NOISE_DEFLECTION = 1e-3
 DIST_AMP_MAX = 0.1
 
 
@@ -108,7 +113,21 @@ def _dispersion() -> Dispersion:
                                  doc=f"disturbance current amplitude, joint {i + 1}"))
         entries.append(Uncertain(f"params.dist_phase[{i}]", "uniform", 0.0, 2 * np.pi, unit="rad",
                                  doc=f"disturbance phase, joint {i + 1}"))
-    return Dispersion(tuple(entries))
+    for i, state in ((0, "θ11"), (4, "θ21")):
+        entries.append(Uncertain(f"x0[{i}]", "uniform", -X0_SPREAD, X0_SPREAD, mode="add",
+                                 unit="rad", doc=f"initial drive angle {state} offset"))
+    entries.append(Uncertain("noise.angle", "uniform", 0.0, NOISE_ANGLE, unit="rad",
+                             doc="std of encoder noise on θ11, θ21"))
+    entries.append(Uncertain("noise.deflection", "uniform", 0.0, NOISE_DEFLECTION, unit="rad",
+                             doc="std of strain-gauge noise on θ12, θ22"))
+    return Dispersion(tuple(entries), finish=_with_sensor_noise)
+
+
+def _with_sensor_noise(sc: Scenario, v: dict) -> Scenario:
+    """Angles and deflections are measured with white noise; rates are taken as exact."""
+    a, d = v["noise.angle"], v["noise.deflection"]
+    z = jnp.zeros_like(a)
+    return sc.replace(sensor_noise=jnp.stack([a, d, z, z, a, d, z, z]))
 
 
 _DOC = {"J11": "drive-1 inertia", "J12": "link-1 inertia", "J21": "drive-2 inertia",

@@ -5,30 +5,32 @@
 - ``lv-timevarying-fault`` (§3.2): from 20 s booster 3 biased 3° + 0.5° sin(0.5 t).
 
 Both: 60 s, RK4 at dt = 1 ms with the controller sampled every 1 ms (the paper's step),
-Ω(0) = [0°, 0°, 90°], ω(0) = 0, the command [−10°, 10°, 70°] through G(s) = 0.04/(s² + 0.4 s + 0.04),
-D = 0.05 [sin t, cos 2t, sin 3t] N·m, the controller's model = the fault-free nominal plant.
+Ω(0) = [0°, 0°, 90°], ω(0) = 0, the command [−10°, 10°, 70°] through
+G(s) = 0.04/(s² + 0.4 s + 0.04), D = 0.05 [sin t, cos 2t, sin 3t] N·m, the controller's model =
+the fault-free nominal plant.
 
 Success (per Monte-Carlo sample): the rollout does not diverge and the attitude error stays below
 0.5° on every axis for the whole flight (``SUCCESS_DEG``).
 
-The dispersion sampler (same for both names) replaces the plant's faults, inertia, fuel use,
-sloshing and aerodynamics; the controller's model is never touched. See ``sample``.
+The dispersion (``DISPERSION``, the same for both names) replaces the plant's faults, inertia,
+fuel use, sloshing and aerodynamics; the controller's model is never touched.
 """
 
 from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 
 from jaxsmc import scenarios
 from jaxsmc.controllers import adaptive_sta, smc, super_twisting
+from jaxsmc.dispersion import Dispersion, Uncertain
 from jaxsmc.plants import launch_vehicle as lv
 from jaxsmc.sim.scenario import Scenario
 
-__all__ = ["CONTROLLERS", "TASK", "SUCCESS_DEG", "multi_fault_schedule", "timevarying_fault_schedule",
-           "multi_fault", "timevarying_fault", "sample", "success"]
+__all__ = ["CONTROLLERS", "TASK", "SUCCESS_DEG", "multi_fault_schedule",
+           "timevarying_fault_schedule", "multi_fault", "timevarying_fault", "DISPERSION", "sample",
+           "success"]
 
 TASK = "launch-vehicle"
 SUCCESS_DEG = 0.5
@@ -92,93 +94,121 @@ def timevarying_fault() -> Scenario:
     return _scenario("lv-timevarying-fault", timevarying_fault_schedule())
 
 
-class _Uniforms:
-    """Slices of one uniform draw: one threefry call for the whole sample (ten separate calls
-    cost seconds of XLA compile time on CPU)."""
-
-    def __init__(self, key, n, dtype):
-        self.u, self.i = jax.random.uniform(key, (n,), dtype=dtype), 0
-
-    def __call__(self, lo, hi, shape=()):
-        size = math.prod(shape)
-        v = self.u[self.i:self.i + size].reshape(shape)
-        self.i += size
-        return lo + (hi - lo) * v
+_TWO_PI = 2 * math.pi
 
 
-_N_UNIFORMS = 128  # a sample uses 94; a shortfall would fail at trace time (reshape)
-
-
-def _sample_faults(u: _Uniforms, t_final):
-    """One or two faulty engines (distinct, uniform), each of a uniform random kind, onset, size."""
-    shape = (lv.N_ENGINES,)
-    first = jnp.floor(u(0.0, lv.N_ENGINES)).astype(jnp.int32)
-    second = (first + 1 + jnp.floor(u(0.0, lv.N_ENGINES - 1)).astype(jnp.int32)) % lv.N_ENGINES
-    two = u(0.0, 1.0) < 0.5
-    engine = jnp.arange(lv.N_ENGINES)
-    faulty = (engine == first) | (two & (engine == second))
-    kind = jnp.clip(jnp.floor(u(lv.BIAS, lv.FLOAT + 1, shape)), lv.BIAS, lv.FLOAT).astype(jnp.int32)
-    sign = jnp.where(u(0.0, 1.0, shape) < 0.5, -1.0, 1.0)
-    return lv.FaultSchedule(
-        kind=jnp.where(faulty, kind, lv.NONE),
-        onset=u(5.0, max(5.0, t_final - 10.0), shape),
-        bias=sign * u(math.radians(0.5), math.radians(3.0), shape),
-        amp=u(0.0, math.radians(0.5), shape),
-        freq=u(0.1, 1.0, shape),
-        phase=u(0.0, 2 * math.pi, shape),
-        efficiency=u(0.2, 0.9, shape),
+def _fault_slot(slot: int) -> tuple:
+    return (
+        Uncertain(f"fault.kind{slot}", "choice", choices=(lv.BIAS, lv.LOSS, lv.STUCK, lv.FLOAT),
+                  doc=f"kind of faulty engine {slot}: 1 bias, 2 loss, 3 stuck, 4 float"),
+        Uncertain(f"fault.onset{slot}", low=0.0, high=1.0,
+                  doc="onset, as a fraction of [5 s, t_final − 10 s]"),
+        Uncertain(f"fault.bias{slot}", low=0.5, high=3.0, unit="deg", doc="bias size"),
+        Uncertain(f"fault.sign{slot}", "choice", choices=(-1.0, 1.0), doc="bias sign"),
+        Uncertain(f"fault.amp{slot}", low=0.0, high=0.5, unit="deg",
+                  doc="time-varying bias amplitude"),
+        Uncertain(f"fault.freq{slot}", low=0.1, high=1.0, unit="rad/s",
+                  doc="time-varying bias frequency"),
+        Uncertain(f"fault.phase{slot}", low=0.0, high=_TWO_PI, unit="rad",
+                  doc="time-varying bias phase"),
+        Uncertain(f"fault.efficiency{slot}", low=0.2, high=0.9, doc="loss-of-effectiveness ρ"),
     )
 
 
-def sample(key, sc: Scenario) -> Scenario:
-    """One Monte-Carlo draw around ``sc`` (jittable, jax.random only; uniform unless said).
+def _per_axis(path: str, highs, low=None, **kw) -> tuple:
+    return tuple(Uncertain(f"{path}[{i}]", low=-h if low is None else low, high=h, **kw)
+                 for i, h in enumerate(highs))
 
-    - faults: 1 or 2 distinct engines (equally likely), each bias (±0.5-3° plus 0-0.5° sin(0.1-1
-      rad/s t)), loss (efficiency 0.2-0.9), lock-in-place or float (equally likely), onset
-      5 s .. t_final − 10 s;
-    - inertia J0 ±10 % per axis; fuel-use rate 0-0.5 %/s per axis (J falls by up to 30 % in 60 s);
-    - sloshing on: one mode at 0.4-1.2 Hz, ζ 0.005-0.03, amplitude 0-2·10⁵ N·m pitch/yaw and
-      0-10⁴ N·m roll with a random phase per axis;
-    - aerodynamics on: max-q 25-40 kPa at t_q = 45-75 s, pulse half-width 0.7-1.0 t_q (so q = 0 at
-      lift-off), C_m ±0.15 pitch/yaw and ±0.003 roll, gusts 0-0.05 in C_m at 0.3-3 rad/s with a
-      random phase per axis.
-    The paper's sinusoid stays; the controller's ``model`` is not changed.
-    """
+
+def _finish(sc: Scenario, v: dict) -> Scenario:
+    """Build the fault schedule and the slosh/gust quadrature amplitudes from the drawn values."""
     dtype = jnp.result_type(sc.x0)
-    u = _Uniforms(key, _N_UNIFORMS, dtype)
-    p = sc.params
-    slosh = u(0.0, 1.0, (3,)) * jnp.asarray([1.0e4, 2.0e5, 2.0e5], dtype)
-    slosh_phase = u(0.0, 2 * math.pi, (3,))
-    gust = u(0.0, 0.05, (3,))
-    gust_phase = u(0.0, 2 * math.pi, (3,))
-    t_max_q = u(45.0, 75.0)
-    d = p.disturbance.replace(
-        slosh=True,
-        slosh_sin=slosh * jnp.cos(slosh_phase),
-        slosh_cos=slosh * jnp.sin(slosh_phase),
-        slosh_freq=u(2 * math.pi * 0.4, 2 * math.pi * 1.2),
-        slosh_damping=u(0.005, 0.03),
-        aero=True,
-        q_max=u(25.0e3, 40.0e3),
-        t_max_q=t_max_q,
-        q_width=t_max_q * u(0.7, 1.0),
-        cm=u(-1.0, 1.0, (3,)) * jnp.asarray([0.003, 0.15, 0.15], dtype),
-        gust_sin=gust * jnp.cos(gust_phase),
-        gust_cos=gust * jnp.sin(gust_phase),
-        gust_freq=u(0.3, 3.0),
+    engine = jnp.arange(lv.N_ENGINES)
+    first = v["fault.first"].astype(jnp.int32)
+    second = (first + v["fault.offset"].astype(jnp.int32)) % lv.N_ENGINES
+    on1 = engine == first
+    on2 = (v["fault.count"] > 1.5) & (engine == second)
+
+    def slot(name, off):
+        return jnp.where(on1, v[f"fault.{name}1"], jnp.where(on2, v[f"fault.{name}2"], off))
+
+    deg = math.pi / 180.0
+    span = max(sc.t_final - 15.0, 0.0)
+    faults = lv.FaultSchedule(
+        kind=slot("kind", lv.NONE).astype(jnp.int32),
+        onset=(5.0 + span * slot("onset", 0.0)).astype(dtype),
+        bias=(deg * slot("sign", 0.0) * slot("bias", 0.0)).astype(dtype),
+        amp=(deg * slot("amp", 0.0)).astype(dtype),
+        freq=slot("freq", 0.0).astype(dtype),
+        phase=slot("phase", 0.0).astype(dtype),
+        efficiency=slot("efficiency", 1.0).astype(dtype),
     )
-    p = p.replace(
-        faults=_sample_faults(u, sc.t_final),
-        inertia=jnp.asarray(p.inertia, dtype) * u(0.9, 1.1, (3,)),
-        inertia_rate=u(0.0, 0.005, (3,)),
-        disturbance=d,
+    axes = lambda name: jnp.stack([v[f"{name}[{i}]"] for i in range(3)])  # noqa: E731
+    slosh, slosh_phase = axes("slosh.amp"), axes("slosh.phase")
+    gust, gust_phase = axes("gust.amp"), axes("gust.phase")
+    d = sc.params.disturbance
+    d = d.replace(
+        slosh=True, aero=True,
+        slosh_sin=slosh * jnp.cos(slosh_phase), slosh_cos=slosh * jnp.sin(slosh_phase),
+        gust_sin=gust * jnp.cos(gust_phase), gust_cos=gust * jnp.sin(gust_phase),
+        q_width=d.t_max_q * v["aero.width"],
     )
-    return sc.replace(params=p)
+    return sc.replace(params=sc.params.replace(faults=faults, disturbance=d))
+
+
+DISPERSION = Dispersion(
+    entries=(
+        Uncertain("fault.count", "choice", choices=(1.0, 2.0), doc="number of faulty engines"),
+        Uncertain("fault.first", "choice", choices=tuple(float(i) for i in range(lv.N_ENGINES)),
+                  doc="first faulty engine, index into ENGINE_NAMES"),
+        Uncertain("fault.offset", "choice", choices=tuple(float(i) for i in range(1, lv.N_ENGINES)),
+                  doc="second faulty engine = first + offset (mod 8)"),
+        *_fault_slot(1),
+        *_fault_slot(2),
+        *_per_axis("params.inertia", (1.1, 1.1, 1.1), low=0.9, mode="scale",
+                   doc="inertia J0 (± 10 %)"),
+        *_per_axis("params.inertia_rate", (0.005, 0.005, 0.005), low=0.0, unit="1/s",
+                   doc="fuel-use inertia decrease rate"),
+        *_per_axis("slosh.amp", (1.0e4, 2.0e5, 2.0e5), low=0.0, unit="N·m",
+                   doc="slosh torque amplitude"),
+        *_per_axis("slosh.phase", (_TWO_PI,) * 3, low=0.0, unit="rad", doc="slosh phase"),
+        Uncertain("params.disturbance.slosh_freq", low=_TWO_PI * 0.4, high=_TWO_PI * 1.2,
+                  unit="rad/s", doc="first slosh mode (0.4-1.2 Hz)"),
+        Uncertain("params.disturbance.slosh_damping", low=0.005, high=0.03,
+                  doc="slosh damping ratio ζ"),
+        Uncertain("params.disturbance.q_max", low=25.0e3, high=40.0e3, unit="Pa",
+                  doc="maximum dynamic pressure"),
+        Uncertain("params.disturbance.t_max_q", low=45.0, high=75.0, unit="s", doc="time of max-q"),
+        Uncertain("aero.width", low=0.7, high=1.0,
+                  doc="q pulse half-width / t_max_q (q = 0 at lift-off)"),
+        *_per_axis("params.disturbance.cm", (0.003, 0.15, 0.15),
+                   doc="steady aerodynamic moment coefficient"),
+        *_per_axis("gust.amp", (0.05, 0.05, 0.05), low=0.0, doc="gust amplitude in C_m"),
+        *_per_axis("gust.phase", (_TWO_PI,) * 3, low=0.0, unit="rad", doc="gust phase"),
+        Uncertain("params.disturbance.gust_freq", low=0.3, high=3.0, unit="rad/s",
+                  doc="gust frequency"),
+    ),
+    finish=_finish,
+)
+"""Monte-Carlo dispersions of both scenarios (uniform laws; ``DISPERSION.table()`` lists them).
+
+- faults: 1 or 2 distinct engines (equally likely), each bias (±0.5-3° plus 0-0.5° sin(0.1-1
+  rad/s t)), loss (efficiency 0.2-0.9), lock-in-place or float (equally likely), onset
+  5 s .. t_final − 10 s;
+- inertia J0 ±10 % per axis; fuel-use rate 0-0.5 %/s per axis (J falls by up to 30 % in 60 s);
+- sloshing on: one mode at 0.4-1.2 Hz, ζ 0.005-0.03, amplitude 0-2·10⁵ N·m pitch/yaw and
+  0-10⁴ N·m roll with a random phase per axis;
+- aerodynamics on: max-q 25-40 kPa at t_q = 45-75 s, pulse half-width 0.7-1.0 t_q (so q = 0 at
+  lift-off), C_m ±0.15 pitch/yaw and ±0.003 roll, gusts 0-0.05 in C_m at 0.3-3 rad/s with a
+  random phase per axis.
+The paper's sinusoid stays; the controller's ``model`` is never changed.
+"""
+sample = DISPERSION  # sample(key, sc) -> sc, the registered sampler
 
 
 scenarios.register("lv-multi-fault", multi_fault, sample,
                    "paper A §3.1: launch vehicle, booster 4 / core 1 bias at 20 s, booster 2 "
                    "50 % loss at 40 s (60 s, 1 ms)")
 scenarios.register("lv-timevarying-fault", timevarying_fault, sample,
-                   "paper A §3.2: launch vehicle, booster 3 bias 3 deg + 0.5 deg sin(0.5 t) from 20 s "
-                   "(60 s, 1 ms)")
+                   "paper A §3.2: launch vehicle, booster 3 bias 3 deg + 0.5 deg sin(0.5 t) "
+                   "from 20 s (60 s, 1 ms)")

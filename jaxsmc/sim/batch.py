@@ -24,6 +24,9 @@ def draw(sc: Scenario, sampler, key, index) -> Scenario:
     return sampler(jax.random.fold_in(key, index), sc)
 
 
+_NOISE_STREAM = 0x5E15E
+
+
 def _one(sc, sampler, key, index, metrics, log_every):
     k = jax.random.fold_in(key, index)
     if hasattr(sampler, "draw"):  # a Dispersion: report its named values
@@ -32,6 +35,8 @@ def _one(sc, sampler, key, index, metrics, log_every):
     else:  # a plain function: report the sampled plant parameters and initial state
         s = sampler(k, sc)
         inputs = {"params": s.params, "x0": s.x0}
+    # Each sample's sensor noise has its own stream, independent of the draws of its inputs.
+    s = s.replace(noise_key=jax.random.key_data(jax.random.fold_in(k, _NOISE_STREAM)))
     return rollout(s, metrics=metrics, log_every=log_every), inputs
 
 

@@ -96,9 +96,16 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     def time(k):
         return k.astype(dtype) * dt
 
+    def measure(k, x):
+        y = plant.output(x, p)
+        if sc.sensor_noise is None:
+            return y
+        key = jax.random.fold_in(jax.random.wrap_key_data(jnp.asarray(sc.noise_key, jnp.uint32)), k)
+        return y + jnp.asarray(sc.sensor_noise, y.dtype) * jax.random.normal(key, y.shape, y.dtype)
+
     t0 = jnp.zeros((), dtype)
     ref0 = sc.reference(t0, x0, rp)
-    y0 = plant.output(x0, p)
+    y0 = measure(jnp.zeros((), jnp.int32), x0)
     cstate0 = ctrl.init(gains, model, t0, y0, ref0)
     astate0 = plant.actuator_init(p, x0)
     u_probe, _ = ctrl.step(gains, model, cstate0, t0, y0, ref0, kc * dt)
@@ -125,7 +132,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     def control_period(carry, log=False):
         k, x, cstate, astate, u, acc, fail = carry
         t = time(k)
-        y = plant.output(x, p)
+        y = measure(k, x)
         ref = sc.reference(t, x, rp)
         u_cmd, cstate_new = ctrl.step(gains, model, cstate, t, y, ref, kc * dt)
         u_new, astate_new = plant.actuate(t, u_cmd, astate, p)

@@ -15,7 +15,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.pytree import check_choice, check_finite, check_positive, pytree_dataclass, static_field
+from jaxsmc.pytree import (
+    check_choice,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    pytree_dataclass,
+    static_field,
+)
 from jaxsmc.sim.system import Controller, Plant
 
 __all__ = ["Scenario", "INTEGRATORS"]
@@ -28,7 +35,10 @@ class Scenario:
     """One closed-loop experiment.
 
     Leaves: ``params`` (the true plant, what dispersions perturb), ``model`` (the controller's nominal
-    plant knowledge), ``gains``, ``ref_params``, ``x0``.
+    plant knowledge), ``gains``, ``ref_params``, ``x0``, ``sensor_noise`` (None: exact measurements;
+    else the standard deviation of white Gaussian noise added to each measured output at each
+    control sample, broadcast to y) and ``noise_key`` (raw key data of that noise; a Monte-Carlo
+    sample gets its own from its sample key).
     Static: ``name``, ``plant``, ``controller``, ``reference(t, x, ref_params) -> ref``, ``t_final``,
     ``dt`` (integration step), ``control_dt`` (controller sample period, a multiple of ``dt``;
     None: every step), ``integrator`` ('rk4' | 'euler'), ``controllers`` (the names this plant
@@ -56,6 +66,8 @@ class Scenario:
     success: Callable[..., Any] | None = static_field(None)
     success_text: str = static_field("")
     metrics: tuple | None = static_field(None)
+    sensor_noise: Any = None
+    noise_key: Any = dataclasses.field(default_factory=lambda: np.zeros(2, np.uint32))
 
     # -- derived sizes ---------------------------------------------------------------------------
     @property
@@ -125,6 +137,8 @@ class Scenario:
             else:
                 check_finite(field, leaf)
         check_finite("x0", self.x0)
+        if self.sensor_noise is not None:
+            check_nonnegative("sensor_noise", self.sensor_noise)
         x0 = np.asarray(self.x0)
         if x0.ndim != 1:
             raise ValueError(f"x0 must be a 1-D state vector, got shape {x0.shape}")
@@ -139,6 +153,8 @@ class Scenario:
         """Cast every floating leaf to ``dtype`` (float32 default, float64 for reference checks)."""
         def cast(x):
             x = jnp.asarray(x)
+            if x.dtype == jnp.uint32:  # key data
+                return x
             return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
 
         return jax.tree_util.tree_map(cast, self)

@@ -1,0 +1,1 @@
+"""Benchmarks of jaxsmc against the usual alternatives (``jaxsmc bench``, ``studies/benchmarks.py``)."""
