@@ -31,12 +31,7 @@ def register(name: str, factory: Callable[[], Scenario], sampler: Callable, desc
 
 def _load() -> None:
     # Plant scenario modules register themselves on import; import lazily to keep `import jaxsmc` light.
-    from jaxsmc.scenarios import flexarm  # noqa: F401
-
-    try:
-        from jaxsmc.scenarios import launch_vehicle  # noqa: F401
-    except ImportError:  # pragma: no cover - the launch vehicle lands in its own issue
-        pass
+    from jaxsmc.scenarios import flexarm, launch_vehicle  # noqa: F401
 
 
 def names() -> list[str]:
