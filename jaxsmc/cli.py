@@ -124,6 +124,9 @@ def cmd_montecarlo(args) -> int:
     names = ([c for c, _ in sc.controllers] if args.controllers == "all" else
              [c.strip() for c in args.controllers.split(",")] if args.controllers else
              [sc.controller.name])
+    if sc.controller.name in names:  # the scenario's (the paper's) controller is the baseline
+        names.remove(sc.controller.name)
+        names.insert(0, sc.controller.name)
     results = []
     for name in names:
         scc = sc.replace(controller=name)

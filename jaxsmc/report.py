@@ -191,16 +191,25 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
                   "where neither diverged; negative means better than the baseline.", "",
                   comp.table(metric)]
     if sensitivity is not None:
-        lines += ["", f"## Sensitivity of {sensitivity.objective} ({first.controller})", "",
-                  "Gradient index: mean ∂metric/∂input × σ(input), through the rollout with "
-                  "`jax.grad`; rank: Spearman ρ over the same samples.", "",
-                  "| input | gradient index | rank correlation | same sign |", "|---|---|---|---|"]
-        lines += [f"| {r['input']} | {r['gradient_index']:+.4g} | {r['rank_correlation']:+.3f} | "
-                  f"{'yes' if r['agree_in_sign'] else 'no'} |" for r in sensitivity.table()]
+        lines += ["", f"## Sensitivity of {sensitivity.objective} ({sensitivity.controller})", "",
+                  f"{len(sensitivity.metric)} samples. Gradient index: mean ∂metric/∂input × "
+                  "σ(input), through the rollout with `jax.grad`; regression index: least-squares "
+                  "slope on all inputs × σ; rank: Spearman ρ. Sorted by |ρ|.", "",
+                  "| input | gradient index | regression index | rank correlation | gradient sign = rank sign |",
+                  "|---|---|---|---|---|"]
+        rows = sensitivity.table()
+        lines += [f"| {r['input']} | {r['gradient_index']:+.4g}{' (exploded)' if r['gradient_exploded'] else ''} | "
+                  f"{r['regression_index']:+.4g} | {r['rank_correlation']:+.3f} | "
+                  f"{'yes' if r['agree_in_sign'] else 'no'} |" for r in rows]
+        if any(r["gradient_exploded"] for r in rows):
+            lines += ["", "*Exploded*: the pathwise gradient of this controller's closed loop grows "
+                      "without bound over the horizon (switching/chattering dynamics), so it is no "
+                      "estimate of the average effect; trust the regression and rank columns."]
     if worst is not None:
-        lines += ["", f"## Worst case of {worst.objective} ({first.controller})", "",
-                  f"Projected gradient ascent: {worst.metric:.4g}; random search with the same "
-                  f"{worst.rollouts} rollouts: {worst.random_metric:.4g}.", "",
+        fmt = lambda v: "diverged" if np.isinf(v) else f"{v:.4g}"  # noqa: E731
+        lines += ["", f"## Worst case of {worst.objective} ({worst.controller})", "",
+                  f"Projected gradient ascent from {worst.starts} starts: {fmt(worst.metric)}; random "
+                  f"search with the same {worst.rollouts} rollouts: {fmt(worst.random_metric)}.", "",
                   "| input | gradient worst case | random-search worst |", "|---|---|---|"]
         lines += [f"| {n} | {a:.5g} | {b:.5g} |" for n, a, b in
                   zip(worst.names, worst.values, worst.random_values)]

@@ -6,8 +6,13 @@ For samples v_i of a ``Dispersion`` and a scalar objective m(v) of the rollout, 
   ``jax.grad`` through the whole closed loop;
 - Spearman's rank correlation of v_j with m over the same samples (no derivative needed, also works
   for discrete entries and discontinuous metrics).
-The two agree in sign and ranking when m is smooth and monotone in each input; where they disagree the
-metric is non-monotone or non-smooth in that input, which is itself worth knowing.
+- a regression index: the least-squares slope of m on all inputs together, times σ_j (a sampling
+  estimate of the same quantity as the gradient index, for a metric that is close to linear).
+The gradient and regression indices agree when m is smooth in the inputs. Through a chattering or
+chaotic closed loop (a sign law sampled at 1 kHz over thousands of steps) the pathwise gradient grows
+exponentially with the horizon and says nothing about the average effect: ``exploded`` flags
+inputs whose gradient index exceeds the regression index by more than 100× (and 10 × the metric's
+spread), so a report never presents such a number as a sensitivity.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ class SensitivityResult:
     gradients: np.ndarray   # (n, d) ∂m/∂v
     failed: np.ndarray      # (n,) samples that diverged (excluded)
     std: np.ndarray         # (d,)
+    controller: str = ""
 
     @property
     def gradient_index(self) -> np.ndarray:
@@ -58,16 +64,35 @@ class SensitivityResult:
         ok = ~self.failed
         return np.array([spearman(self.values[ok, j], self.metric[ok]) for j in range(len(self.names))])
 
+    @property
+    def regression_index(self) -> np.ndarray:
+        ok = ~self.failed
+        x, y = self.values[ok], self.metric[ok]
+        if x.shape[0] <= x.shape[1] + 1:
+            return np.full(x.shape[1], np.nan)
+        a = np.column_stack([np.ones(x.shape[0]), x - x.mean(axis=0)])
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        return coef[1:] * self.std
+
+    @property
+    def exploded(self) -> np.ndarray:
+        """Inputs whose pathwise gradient is far beyond what the samples support."""
+        g, reg = np.abs(self.gradient_index), np.abs(self.regression_index)
+        spread = float(np.std(self.metric[~self.failed])) if (~self.failed).any() else 0.0
+        return (g > 100 * np.nan_to_num(reg)) & (g > 10 * spread)
+
     def ranking(self, by: str = "gradient") -> list[str]:
-        key = np.abs(self.gradient_index if by == "gradient" else self.rank_correlation)
-        return [self.names[j] for j in np.argsort(-key)]
+        key = {"gradient": self.gradient_index, "rank": self.rank_correlation,
+               "regression": self.regression_index}[by]
+        return [self.names[j] for j in np.argsort(-np.abs(np.nan_to_num(key)))]
 
     def table(self) -> list[dict]:
-        g, r = self.gradient_index, self.rank_correlation
-        rows = [{"input": n, "gradient_index": float(g[j]), "rank_correlation": float(r[j]),
+        g, r, reg, bad = self.gradient_index, self.rank_correlation, self.regression_index, self.exploded
+        rows = [{"input": n, "gradient_index": float(g[j]), "regression_index": float(reg[j]),
+                 "rank_correlation": float(r[j]), "gradient_exploded": bool(bad[j]),
                  "agree_in_sign": bool(np.sign(g[j]) == np.sign(r[j]) or abs(r[j]) < 0.05)}
                 for j, n in enumerate(self.names)]
-        return sorted(rows, key=lambda row: -abs(row["gradient_index"]))
+        return sorted(rows, key=lambda row: -abs(row["rank_correlation"]))
 
 
 @partial(jax.jit, static_argnames=("dispersion", "obj", "metrics"))
@@ -106,4 +131,5 @@ def sensitivity(sc, dispersion: Dispersion, n: int = 256, seed: int = 0, metric=
     g = np.where(dispersion.continuous[None, :], g, 0.0)
     failed = (fail >= 0) | ~np.isfinite(m) | ~np.all(np.isfinite(g), axis=1)
     std = np.array([entry_std(e) for e in dispersion.entries])
-    return SensitivityResult(dispersion.names, describe_objective(metric), v, m, g, failed, std)
+    return SensitivityResult(dispersion.names, describe_objective(metric), v, m, g, failed, std,
+                             sc.controller.name)

@@ -39,6 +39,8 @@ class WorstCaseResult:
     rollouts: int               # per method
     history: np.ndarray         # (steps + 1,) best metric so far, over all starts (inf: diverged)
     scenario: object            # the worst case, replayable: js.simulate(result.scenario)
+    controller: str = ""
+    starts: int = 0
 
     @property
     def gradient_wins(self) -> bool:
@@ -118,5 +120,6 @@ def worst_case(sc, dispersion: Dispersion, metric="iae", n_starts: int = 16, ste
         names=dispersion.names, objective=describe_objective(metric), values=values,
         metric=best_val, random_values=np.asarray(dispersion.values(u_rand[jr])),
         random_metric=float(r[jr]), rollouts=n_roll, history=np.asarray(history),
-        scenario=dispersion.apply(sc, jnp.asarray(values)),
+        scenario=dispersion.apply(sc, jnp.asarray(values)), controller=sc.controller.name,
+        starts=starts,
     )

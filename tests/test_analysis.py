@@ -63,6 +63,9 @@ def test_sensitivity_signs_and_ranking_agree_with_rank_correlation():
     np.testing.assert_allclose(g, np.array([3.0, -1.0, 0.0]) * 0.1 * std, rtol=1e-4, atol=1e-7)
     assert np.sign(r[0]) == 1 and np.sign(r[1]) == -1 and abs(r[2]) < 0.2
     assert res.ranking("gradient")[:2] == res.ranking("rank")[:2] == ["x0[0]", "x0[1]"]
+    # The metric is exactly linear: the sampling regression recovers the same index.
+    np.testing.assert_allclose(res.regression_index, g, rtol=1e-3, atol=1e-6)
+    assert not res.exploded.any()
 
 
 def test_sensitivity_on_a_closed_loop():
