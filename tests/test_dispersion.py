@@ -73,3 +73,12 @@ def test_monte_carlo_reports_named_inputs_and_is_reproducible():
     assert set(a.inputs) == set(DISP.names)
     np.testing.assert_array_equal(a.inputs["params.m"], b.inputs["params.m"])
     np.testing.assert_array_equal(a.metrics["iae"], b.metrics["iae"])
+
+
+def test_robustness_doc_lists_every_preset_entry():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "robustness.md").read_text()
+    for name in js.scenarios.names():
+        for path in js.scenarios.sampler(name).names:
+            assert f"| {path}" in doc, f"{path} of {name} missing from docs/robustness.md"
