@@ -166,6 +166,12 @@ def cmd_montecarlo(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from jaxsmc.bench import main as bench_main
+
+    return bench_main(args.bench_args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxsmc",
@@ -211,6 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(fn=cmd_montecarlo)
+
+    sp = sub.add_parser("bench", add_help=False,
+                        help="throughput against NumPy and Numba references (--quick, --json FILE)")
+    sp.add_argument("bench_args", nargs=argparse.REMAINDER)
+    sp.set_defaults(fn=cmd_bench)
     return p
 
 

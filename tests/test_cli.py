@@ -1,0 +1,50 @@
+"""The command line end to end: list, simulate with plot and JSON, montecarlo with a report."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+
+def _cli(*args, timeout=600):
+    r = subprocess.run([sys.executable, "-m", "jaxsmc.cli", *args], capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r.stdout
+
+
+def test_help_and_list():
+    out = _cli("--help")
+    for cmd in ("list", "simulate", "montecarlo", "bench"):
+        assert cmd in out
+    out = _cli("list")
+    for name in ("flexarm-regulation", "flexarm-tracking", "lv-multi-fault", "lv-timevarying-fault"):
+        assert name in out
+    assert "adaptive-sta" in out and "asosmc" in out
+
+
+def test_simulate_writes_json_and_plot(tmp_path):
+    j, png = tmp_path / "run.json", tmp_path / "run.png"
+    out = _cli("simulate", "flexarm-regulation", "--controller", "smc", "--set", "t_final=0.5",
+               "--set", "gains.k1=80", "--json", str(j), "--plot", str(png))
+    assert "iae" in out
+    data = json.loads(j.read_text())
+    assert data["controller"] == "smc" and len(data["t"]) == 51
+    assert np.all(np.isfinite(data["metrics"]["iae"]))
+    assert png.stat().st_size > 10_000
+
+
+def test_montecarlo_report_and_resume(tmp_path):
+    out = tmp_path / "mc"
+    args = ["montecarlo", "flexarm-tracking", "--samples", "6", "--set", "t_final=0.3",
+            "--controllers", "smc,asosmc", "--out", str(out), "--quiet", "--disp",
+            "params.Ks1.low=0.5"]
+    first = _cli(*args, "--resume")
+    report = (out / "report.md").read_text()
+    assert "Paired comparison against asosmc" in report
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"smc", "asosmc"}
+    assert (out / "inputs.csv").exists() or (out / "inputs.parquet").exists()
+    again = _cli(*args, "--resume")  # everything is already there: same numbers
+    assert first.splitlines()[0] == again.splitlines()[0]
