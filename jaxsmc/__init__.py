@@ -13,9 +13,9 @@ from jaxsmc.compare import Comparison, compare  # noqa: E402
 from jaxsmc.dispersion import Dispersion, Uncertain  # noqa: E402
 from jaxsmc.montecarlo import MonteCarloResult, monte_carlo  # noqa: E402
 from jaxsmc.sensitivity import sensitivity  # noqa: E402
-from jaxsmc.worstcase import worst_case  # noqa: E402
 from jaxsmc.sim.rollout import Trajectory, rollout, simulate  # noqa: E402
 from jaxsmc.sim.scenario import Scenario  # noqa: E402
+from jaxsmc.worstcase import worst_case  # noqa: E402
 
 __all__ = [
     "__version__", "scenarios", "Scenario", "simulate", "rollout", "Trajectory",

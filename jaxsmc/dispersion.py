@@ -17,7 +17,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -198,13 +199,13 @@ class Dispersion:
                 return e
         raise ValueError(f"unknown dispersion entry {path!r}; entries are {list(self.names)}")
 
-    def replace_entry(self, path: str, **changes) -> "Dispersion":
+    def replace_entry(self, path: str, **changes) -> Dispersion:
         """Override one entry's law, e.g. ``replace_entry('params.Ks1', low=0.5, high=1.5)``."""
         old = self.entry(path)
         new = dataclasses.replace(old, **changes)
         return dataclasses.replace(self, entries=tuple(new if e is old else e for e in self.entries))
 
-    def without(self, *paths: str) -> "Dispersion":
+    def without(self, *paths: str) -> Dispersion:
         for p in paths:
             self.entry(p)
         keep = [i for i, e in enumerate(self.entries) if e.path not in paths]
@@ -214,12 +215,12 @@ class Dispersion:
             corr = tuple(map(tuple, c.tolist()))
         return dataclasses.replace(self, entries=tuple(self.entries[i] for i in keep), correlation=corr)
 
-    def with_entries(self, *entries: Uncertain) -> "Dispersion":
+    def with_entries(self, *entries: Uncertain) -> Dispersion:
         if self.correlation is not None:
             raise ValueError("add entries before setting a correlation matrix")
         return dataclasses.replace(self, entries=self.entries + tuple(entries))
 
-    def correlated(self, pairs: dict) -> "Dispersion":
+    def correlated(self, pairs: dict) -> Dispersion:
         """Set correlations from ``{(path_a, path_b): rho}`` (others 0)."""
         d = len(self.entries)
         c = np.eye(d) if self.correlation is None else np.array(self.correlation)

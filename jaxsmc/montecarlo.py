@@ -122,7 +122,7 @@ class MonteCarloResult:
         return path
 
     @classmethod
-    def load(cls, path) -> "MonteCarloResult":
+    def load(cls, path) -> MonteCarloResult:
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["__meta__"]))

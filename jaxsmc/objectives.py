@@ -7,7 +7,7 @@ A spec is a metric key (``"iae"``: summed over its components), a key with a com
 from __future__ import annotations
 
 import re
-from typing import Callable
+from collections.abc import Callable
 
 import jax.numpy as jnp
 

@@ -1,1 +1,46 @@
-"""Benchmarks of jaxsmc against the usual alternatives (``jaxsmc bench``, ``studies/benchmarks.py``)."""
+"""Benchmarks of jaxsmc against the usual alternatives: ``jaxsmc bench`` and ``studies/benchmarks.py``.
+
+``main(argv)`` is the ``jaxsmc bench [--quick] [--json out.json]`` command; ``harness`` holds the
+measurements, ``reference_lv``/``reference_flexarm`` the NumPy and Numba versions of the two closed
+loops. Benchmarks only: the tests check that the references agree and that ``--quick`` runs, never a
+speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def main(argv=None) -> int:
+    """``jaxsmc bench``: run the benchmark, print a table, optionally write JSON.
+
+    Exit code 0, or 1 when a reference disagrees with jaxsmc (it is then not timed).
+    """
+    ap = argparse.ArgumentParser(prog="jaxsmc bench", description=(
+        "Throughput of jaxsmc's batched rollout against a per-sample NumPy loop, vectorised "
+        "NumPy and Numba on the launch-vehicle (heavy) and flexible-arm (light) closed loops."))
+    ap.add_argument("--quick", action="store_true", help="fewer sizes and shorter runs (~1-2 min)")
+    ap.add_argument("--json", metavar="OUT", help="write the results to this JSON file")
+    ap.add_argument("--loops", default="lv,flexarm", help="comma-separated: lv, flexarm")
+    ap.add_argument("--devices", type=int, default=None,
+                    help="host devices of the jaxsmc runs on CPU (default: one per core)")
+    args = ap.parse_args(argv)
+
+    from jaxsmc.bench import harness
+
+    loops = [s.strip() for s in args.loops.split(",") if s.strip()]
+    unknown = sorted(set(loops) - set(harness.LOOPS))
+    if unknown:
+        ap.error(f"unknown loop {unknown[0]!r}; choose from {', '.join(harness.LOOPS)}")
+    results = harness.run(harness.plan(quick=args.quick, devices=args.devices), loops=loops)
+    print(harness.format_table(results))
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+        print(f"wrote {args.json}")
+    checks = [c for r in results["loops"].values()
+              for c in r.get("references", {}).get("check", {}).values() if "ok" in c]
+    return 0 if all(c["ok"] for c in checks) else 1

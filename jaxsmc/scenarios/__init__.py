@@ -7,7 +7,7 @@ sampler ``sample(key, scenario) -> scenario`` (jittable; draws one Monte-Carlo s
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 from jaxsmc.pytree import check_choice
 from jaxsmc.sim.scenario import Scenario

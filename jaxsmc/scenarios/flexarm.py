@@ -15,15 +15,14 @@ amplitude U(0, 0.1) A and phase U(0, 2π) per joint. The controllers' ``model`` 
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.controllers.flexarm import ASMC, ASOSMC, SMC, SOSMC
 from jaxsmc.controllers.mpc import MPC
+from jaxsmc.dispersion import Dispersion, Uncertain
 from jaxsmc.plants.flexible_arm import PLANT, Params, RefParams, reference
 from jaxsmc.scenarios import register
-from jaxsmc.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
 
 __all__ = [

@@ -13,6 +13,7 @@ the steps before the failure; statistics must count it as a failure, never avera
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -74,6 +75,16 @@ def _tree_where(cond, new, old):
 
 def _command(plant, x, ref, p, e):
     return plant.command(x, ref, p) if plant.command is not None else jnp.zeros_like(e)
+
+
+def _block_length(m: int) -> int:
+    """Inner block of the checkpointed scan over m periods: the largest divisor of m in
+    [√m / 2, √m] if there is one (no remainder scan), else ⌊√m⌋."""
+    root = max(1, math.isqrt(m))
+    for d in range(root, max(1, root // 2) - 1, -1):
+        if m % d == 0:
+            return d
+    return root
 
 
 def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> RolloutResult:
@@ -151,8 +162,9 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
 
     def periods(c, m):
         # Two-level scan with a checkpointed inner block: reverse-mode memory O(√m), not O(m);
-        # the forward pass is unchanged.
-        inner = max(1, int(m**0.5))
+        # the forward pass is unchanged. The block is a divisor of m when one is near √m, so the
+        # period body is compiled once (a remainder scan would compile it a second time).
+        inner = _block_length(m)
         outer, rest = divmod(m, inner)
         if outer > 1:
             block = jax.checkpoint(lambda cc: flat_periods(cc, inner))

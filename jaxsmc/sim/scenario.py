@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -89,7 +90,7 @@ class Scenario:
         check_choice(f"controller for plant {self.plant.name!r}", name, table)
         return table[name]
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         """``dataclasses.replace`` that also accepts a controller *name*.
 
         Switching controller by name swaps in that controller's default gains for this task,
@@ -106,7 +107,7 @@ class Scenario:
             changes.setdefault("gains", ctrl.default_gains(self.task))
         return dataclasses.replace(self, **changes)
 
-    def validate(self) -> "Scenario":
+    def validate(self) -> Scenario:
         """Check settings and every leaf; raise ValueError naming the field and the bad value."""
         check_positive("dt", self.dt)
         check_positive("t_final", self.t_final)
@@ -149,7 +150,7 @@ class Scenario:
             )
         return self
 
-    def astype(self, dtype) -> "Scenario":
+    def astype(self, dtype) -> Scenario:
         """Cast every floating leaf to ``dtype`` (float32 default, float64 for reference checks)."""
         def cast(x):
             x = jnp.asarray(x)

@@ -7,7 +7,8 @@ on arrives as an explicit pytree argument, so one compiled rollout serves every 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax.numpy as jnp
 

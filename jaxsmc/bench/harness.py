@@ -1,0 +1,600 @@
+"""Measurement harness of ``jaxsmc bench`` and ``studies/benchmarks.py``.
+
+Two closed loops, the same equations in every implementation:
+
+- ``lv``: ``lv-multi-fault`` (paper A's launch vehicle, ``adaptive-sta``, RK4 at 1 ms, control every
+  1 ms) with its registered Monte-Carlo dispersion (faults on one or two engines, inertia, fuel use,
+  sloshing, aerodynamics), drawn for the 60 s flight with the fault onsets scaled into the
+  benchmark's shorter horizon so every fault path runs inside the timed window; the heavy end.
+- ``flexarm``: ``flexarm-tracking`` (paper D's two-link arm, ``asosmc``, RK4 at 1 ms) with its
+  registered dispersion less the sensor noise (a noise stream the references could only match by
+  re-implementing JAX's random bits); the light end.
+
+Every measurement runs in a fresh child process (``python -m jaxsmc.bench.harness --child``), so one
+size's peak RSS does not mask another's and each gets its own XLA/Numba/BLAS thread settings. Per
+child: jaxsmc's ``batch_rollout`` at one N (trace and compile timed apart from the runs; runs
+repeated, median reported; throughput = samples × steps / wall time), or the three references of
+``reference_lv``/``reference_flexarm`` — each first checked against jaxsmc in float64 on the same
+samples, then timed. The jaxsmc child at N = 8 192 also measures XLA's cost analysis of one
+closed-loop step and a dense float32 matmul's FLOP/s, for the roofline fraction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import math
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.extend import core as jcore
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxsmc import scenarios
+from jaxsmc.controllers import adaptive_sta
+from jaxsmc.metrics import IntegralErrors, PeakError
+from jaxsmc.sim.batch import _one, batch_rollout, draw
+from jaxsmc.sim.rollout import rollout
+
+__all__ = ["LOOPS", "Loop", "BENCH_METRICS", "FaultsInHorizon", "WithoutSensorNoise", "Plan",
+           "plan", "run", "machine", "format_table", "step_cost", "draw_batch", "check",
+           "divergence", "matmul_flops"]
+
+REF_IMPLS = ("numpy_loop", "numpy_vectorized", "numba")
+REF_N = 8192  # the size the ratios are quoted at
+
+
+#: What every implementation accumulates (rectangle rule on the step grid): IAE, ISE, ITAE, ITSE
+#: (MSE, MAE follow) and the peak |e|.
+BENCH_METRICS = (IntegralErrors(), PeakError())
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultsInHorizon:
+    """A launch-vehicle sampler drawn for a ``t_full`` flight, fault onsets scaled into the
+    scenario's horizon (the dispersion places onsets in [5 s, t_final − 10 s])."""
+
+    sampler: object
+    t_full: float = 60.0
+
+    def __call__(self, key, sc):
+        full = self.sampler(key, sc.replace(t_final=self.t_full))
+        f = full.params.faults
+        onset = f.onset * (sc.t_final / self.t_full)
+        return full.replace(t_final=sc.t_final, params=full.params.replace(
+            faults=f.replace(onset=onset)))
+
+
+@dataclasses.dataclass(frozen=True)
+class WithoutSensorNoise:
+    """A sampler with the measurement noise it may add switched off."""
+
+    sampler: object
+
+    def __call__(self, key, sc):
+        return self.sampler(key, sc).replace(sensor_noise=None)
+
+
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """One benchmarked closed loop: registered scenario and controller, its reference module, the
+    horizon and float64 tolerance of the agreement check, and the sampler wrapper."""
+
+    key: str
+    scenario: str
+    controller: str
+    reference: str
+    wrapper: type
+    check_t: float
+    check_rtol: float
+    description: str
+
+    def build(self, t_final: float, rules: int | None = None):
+        """(scenario, sampler) at horizon ``t_final``; ``rules``: fuzzy rule count (lv only)."""
+        sc = scenarios.get(self.scenario, controller=self.controller, t_final=float(t_final))
+        if rules is not None:
+            if self.key != "lv":
+                raise ValueError("a rule count applies to the launch-vehicle loop only")
+            sc = sc.replace(gains=adaptive_sta.default_gains(sc.task, m=int(rules)))
+        return sc, self.wrapper(scenarios.sampler(self.scenario))
+
+    def reference_module(self):
+        return importlib.import_module(self.reference)
+
+
+LOOPS = {
+    "lv": Loop("lv", "lv-multi-fault", "adaptive-sta", "jaxsmc.bench.reference_lv",
+               FaultsInHorizon, check_t=0.3, check_rtol=1e-7,
+               description="launch vehicle, adaptive-sta (paper A), RK4 1 ms, Monte-Carlo faults"),
+    "flexarm": Loop("flexarm", "flexarm-tracking", "asosmc", "jaxsmc.bench.reference_flexarm",
+                    WithoutSensorNoise, check_t=0.05, check_rtol=1e-8,
+                    description="two-link flexible arm, asosmc (paper D), RK4 1 ms"),
+}
+
+
+def draw_batch(sc, sampler, n: int, seed: int = 0):
+    """Samples 0..n−1 of ``sampler`` around ``sc`` as one batched Scenario (as batch_rollout
+    draws them: sample i from fold_in(key, i))."""
+    key = jax.random.key(seed)
+    batch = jax.jit(jax.vmap(lambda i: draw(sc, sampler, key, i)))(jnp.arange(n))
+    return batch.replace(t_final=sc.t_final)
+
+
+# -- cost analysis ----------------------------------------------------------------------------
+def _scans(jaxpr):
+    out = []
+
+    def walk(j):
+        for e in j.eqns:
+            if e.primitive.name == "scan":
+                out.append(e)
+            for sub in jcore.jaxprs_in_params(e.params):
+                walk(sub)
+
+    walk(jaxpr)
+    return out
+
+
+def step_cost(batch, metrics=None) -> dict:
+    """XLA's cost analysis of one closed-loop control period of the vmapped rollout, per sample.
+
+    The period is the rollout's scan body that holds the scan over the ``kc`` integration steps
+    of one control period (found in the jaxpr, so it is exactly the code the rollout runs); with
+    kc = 1 it is one sample-step. Returns flops, transcendentals and bytes accessed per sample.
+    """
+    metrics = BENCH_METRICS if metrics is None else metrics
+    n = int(np.shape(batch.x0)[0])
+    kc = batch.steps_per_control
+    closed = jax.make_jaxpr(jax.vmap(lambda s: rollout(s, metrics=metrics)))(batch)
+    periods = [e for e in _scans(closed.jaxpr)
+               if (inner := _scans(e.params["jaxpr"].jaxpr))
+               and all(i.params["length"] == kc and not _scans(i.params["jaxpr"].jaxpr)
+                       for i in inner)]
+    if not periods:
+        raise RuntimeError("no control-period scan found in the rollout")
+    body = periods[0].params["jaxpr"]
+    args = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in body.in_avals]
+    ca = jax.jit(jcore.jaxpr_as_fun(body)).lower(*args).compile().cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return {"flops": ca.get("flops", 0.0) / n / kc,
+            "transcendentals": ca.get("transcendentals", 0.0) / n / kc,
+            "bytes_accessed": ca.get("bytes accessed", 0.0) / n / kc}
+
+
+def matmul_flops(size: int | None = None, repeats: int = 3) -> dict:
+    """FLOP/s of a dense float32 ``size``² matmul on the default device (best of ``repeats``)."""
+    gpu = jax.default_backend() != "cpu"
+    size = size or (8192 if gpu else 4096)
+    a = jax.random.normal(jax.random.key(1), (size, size), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    f(a).block_until_ready()
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f(a).block_until_ready()
+        best = min(best, time.perf_counter() - t0)
+    return {"size": size, "flops_per_s": 2.0 * size**3 / best, "seconds": best}
+
+
+# -- the agreement check ----------------------------------------------------------------------
+def _rel_dev(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    scale = np.maximum(np.abs(b), 1e-300)
+    return float(np.max(np.abs(a - b) / scale))
+
+
+def check(loop: Loop, n: int = 8, impls=REF_IMPLS, n_loop: int = 2) -> dict:
+    """Every reference against jaxsmc on the same ``n`` samples at ``loop.check_t``, float64.
+
+    Returns {impl: {"max_rel": worst relative deviation over the metrics, "rtol", "ok"}} and
+    ``jaxsmc_float32`` (the float32 rollout against the float64 one on the same
+    drawn values, relative to the batch's largest IAE: float32 angles quantise e at ~1e-7 rad).
+    """
+    ref = loop.reference_module()
+    metrics = BENCH_METRICS
+    run1 = jax.jit(jax.vmap(lambda s: rollout(s, metrics=metrics)))
+    sc, sampler = loop.build(loop.check_t)
+    batch32 = draw_batch(sc, sampler, n)  # float32 draws, cast up: both runs see the same values
+    res32 = run1(batch32)
+    with jax.enable_x64(True):
+        batch = batch32.astype(jnp.float64)
+        res = run1(batch)
+        jx = {k: np.asarray(res.metrics[k]) for k in ref.METRIC_KEYS}
+        jfail = np.asarray(res.fail_step)
+        prob = ref.problem(batch)
+    out = {}
+    for impl in impls:
+        fn = _ref_fn(ref, impl)
+        if fn is None:
+            out[impl] = {"skipped": "numba is not installed"}
+            continue
+        p = prob.head(n_loop) if impl == "numpy_loop" else prob
+        got = fn(p)
+        m = got["fail_step"].shape[0]
+        dev = max(_rel_dev(got[k], jx[k][:m]) for k in ref.METRIC_KEYS)
+        same_fail = bool(np.array_equal(got["fail_step"], jfail[:m]))
+        out[impl] = {"max_rel": dev, "rtol": loop.check_rtol,
+                     "ok": bool(dev <= loop.check_rtol and same_fail), "samples": m,
+                     "horizon_s": loop.check_t}
+    iae32 = np.asarray(res32.metrics["iae"], np.float64)
+    out["jaxsmc_float32"] = {"max_dev_over_max_iae": float(np.max(np.abs(iae32 - jx["iae"]))
+                                                           / np.max(np.abs(jx["iae"])))}
+    return out
+
+
+def divergence(loop: Loop, horizons=(0.05, 0.1, 0.2, 0.5), n: int = 8) -> list[dict]:
+    """How far apart float64 runs drift with the horizon: Numba against jaxsmc, and jaxsmc against
+    itself started from x0·(1 + 1e-15) (rounding alone). A sign-switched loop amplifies rounding,
+    which is why the agreement check uses a short horizon."""
+    ref = loop.reference_module()
+    rows = []
+    run1 = jax.jit(jax.vmap(lambda s: rollout(s, metrics=BENCH_METRICS)))
+    for t in horizons:
+        sc, sampler = loop.build(t)
+        b32 = draw_batch(sc, sampler, n)
+        with jax.enable_x64(True):
+            b = b32.astype(jnp.float64)
+            a = run1(b).metrics["iae"]
+            bumped = run1(b.replace(x0=b.x0 * (1.0 + 1e-15))).metrics["iae"]
+            got = ref.run_numba(ref.problem(b))["iae"] if _ref_fn(ref, "numba") else None
+        rows.append({"horizon_s": t, "numba_vs_jaxsmc": None if got is None else _rel_dev(got, a),
+                     "x0_bump_1e-15": _rel_dev(bumped, a)})
+    return rows
+
+
+def _ref_fn(ref, impl):
+    if impl == "numba":
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            return None
+        return ref.run_numba
+    return {"numpy_loop": ref.run_loop, "numpy_vectorized": ref.run_vectorized}[impl]
+
+
+# -- child tasks ------------------------------------------------------------------------------
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _timed(fn, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+@partial(jax.jit, static_argnames=("sampler", "metrics", "chunk"))
+def chunked_batch_rollout(sc, sampler, key, indices, metrics, chunk):
+    """``batch_rollout`` run ``chunk`` samples at a time (``lax.map`` with ``batch_size``): the
+    per-step working set of a chunk stays in cache (the proposed change to ``sim.batch``)."""
+    def one(i):
+        return _one(sc, sampler, key, i, metrics, None)
+
+    if chunk >= indices.shape[0]:
+        return jax.vmap(one)(indices)
+    return jax.lax.map(one, indices, batch_size=chunk)
+
+
+def _task_jaxsmc(spec: dict) -> dict:
+    """jaxsmc ``batch_rollout`` at one N: trace, compile, repeated runs, memory, cost, matmul."""
+    dtype = jnp.float64 if spec.get("float64") else jnp.float32
+    base_rss = _rss_mb()
+    loop = LOOPS[spec["loop"]]
+    n, t_final = int(spec["n"]), float(spec["t_final"])
+    sc, sampler = loop.build(t_final, spec.get("rules"))
+    sc = sc.astype(dtype)
+    devices = jax.local_devices()
+    nd = len(devices) if n % len(devices) == 0 else 1
+    idx = jnp.arange(n, dtype=jnp.int32)
+    if nd > 1:
+        idx = jax.device_put(idx, NamedSharding(Mesh(np.array(devices), ("batch",)),
+                                                PartitionSpec("batch")))
+    key = jax.random.key(0)
+    runner = batch_rollout if not spec.get("chunk") else chunked_batch_rollout
+    extra = {"chunk": int(spec["chunk"])} if spec.get("chunk") else {}
+    t0 = time.perf_counter()
+    lowered = runner.lower(sc, sampler, key, idx, metrics=BENCH_METRICS, **extra)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    mem = compiled.memory_analysis()
+    out = {"n": n, "chunk": spec.get("chunk"), "t_final": t_final, "n_steps": sc.n_steps, "dtype": str(np.dtype(dtype)),
+           "devices": nd, "backend": jax.default_backend(), "lower_s": t1 - t0,
+           "compile_s": t2 - t0, "xla_compile_s": t2 - t1, "rss_base_mb": base_rss,
+           "xla_temp_mb": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
+           "xla_args_out_mb": (getattr(mem, "argument_size_in_bytes", 0)
+                               + getattr(mem, "output_size_in_bytes", 0)) / 2**20}
+    if spec.get("max_wait_s") is not None:
+        # Memory at a long horizon: buffers are allocated at launch, so sample the peak RSS while
+        # the run is in flight instead of waiting for it to finish.
+        res = compiled(sc, key, idx)
+        deadline = time.perf_counter() + float(spec["max_wait_s"])
+        leaf = jax.tree_util.tree_leaves(res)[0]
+        while time.perf_counter() < deadline and not leaf.is_ready():
+            time.sleep(0.05)
+        out.update(peak_rss_mb=_rss_mb(), finished=bool(leaf.is_ready()))
+        return out
+    jax.block_until_ready(compiled(sc, key, idx))  # warm-up (first execution allocates)
+    runs = _timed(lambda: jax.block_until_ready(compiled(sc, key, idx)), int(spec["repeats"]))
+    out.update(run_s=runs, run_s_median=statistics.median(runs),
+               throughput=n * sc.n_steps / statistics.median(runs), peak_rss_mb=_rss_mb())
+    if jax.default_backend() != "cpu":
+        stats = jax.local_devices()[0].memory_stats() or {}
+        out["device_peak_mb"] = stats.get("peak_bytes_in_use", 0) / 2**20
+    if spec.get("cost"):
+        out["cost"] = step_cost(draw_batch(sc, sampler, min(n, 1024)))
+    if spec.get("matmul"):
+        out["matmul"] = matmul_flops()
+    return out
+
+
+def _task_references(spec: dict) -> dict:
+    """Check every reference against jaxsmc (float64), then time those that agree."""
+    loop = LOOPS[spec["loop"]]
+    ref = loop.reference_module()
+    out = {"timing": {}}
+    if _ref_fn(ref, "numba") is not None:
+        sc, sampler = loop.build(0.002)
+        t0 = time.perf_counter()
+        ref.run_numba(ref.problem(draw_batch(sc, sampler, 2)))
+        out["numba_compile_s"] = time.perf_counter() - t0
+    out["check"] = check(loop, impls=spec["impls"])
+    sizes = spec["sizes"]
+    for impl in spec["impls"]:
+        fn = _ref_fn(ref, impl)
+        if fn is None or not out["check"][impl].get("ok"):
+            continue
+        n, t_final, dtype = sizes[impl]
+        sc, sampler = loop.build(t_final)
+        prob = ref.problem(draw_batch(sc.astype(jnp.float32), sampler, n)).astype(dtype)
+        entry = {"n": n, "t_final": t_final, "n_steps": prob.n_steps, "dtype": dtype}
+        runs = _timed(lambda fn=fn, prob=prob: fn(prob), int(spec["repeats"]))
+        entry.update(run_s=runs, run_s_median=statistics.median(runs),
+                     throughput=n * prob.n_steps / statistics.median(runs))
+        out["timing"][impl] = entry
+    out["peak_rss_mb"] = _rss_mb()
+    return out
+
+
+_TASKS = {"jaxsmc": _task_jaxsmc, "references": _task_references}
+
+
+def _child_env(kind: str, devices: int | None) -> dict:
+    env = dict(os.environ)
+    if kind == "jaxsmc" and devices and devices > 1:
+        flags = env.get("XLA_FLAGS", "")
+        if "xla_force_host_platform_device_count" not in flags:
+            env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
+    if kind == "references":
+        # NumPy's small matmuls run faster single-threaded; Numba keeps its own thread pool.
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")
+        env.setdefault("OMP_NUM_THREADS", "1")
+    if kind == "jaxsmc_x64":
+        env["JAX_ENABLE_X64"] = "1"
+    return env
+
+
+def _spawn(task: str, spec: dict, devices: int | None, timeout: float = 1200.0) -> dict:
+    kind = "jaxsmc_x64" if spec.get("float64") else task
+    env = _child_env(kind, devices if task == "jaxsmc" else None)
+    cmd = [sys.executable, "-m", "jaxsmc.bench.harness", "--child", json.dumps({**spec,
+                                                                                "task": task})]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode != 0 or not lines:
+        raise RuntimeError(f"benchmark child {task} {spec} failed:\n{r.stderr[-4000:]}")
+    return json.loads(lines[-1])
+
+
+# -- plans ------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """What one benchmark run measures.
+
+    ``ns``: jaxsmc sizes per loop; ``sample_steps``: work per jaxsmc run (horizon = this / N steps,
+    clipped to [``min_steps``, ``max_steps``]); ``ref_sizes``: (N, t_final, dtype) per reference;
+    ``repeats``; ``float64_n``: the size of the float64 jaxsmc run (None: skip); ``devices``:
+    host devices of the jaxsmc children (CPU); ``gpu``: the run is on an accelerator;
+    ``references``: time the references too; ``chunk``: also time jaxsmc at N ≥ 8 192 run in
+    chunks of this many samples (``chunked_batch_rollout``; None: skip).
+    """
+
+    ns: dict
+    sample_steps: float
+    min_steps: int
+    max_steps: int
+    ref_sizes: dict
+    repeats: int
+    float64_n: int | None
+    devices: int
+    gpu: bool = False
+    references: bool = True
+    chunk: int | None = 1024
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> Plan:
+    """The quick plan (``jaxsmc bench --quick``, ~1-2 min on 2 cores), the full one, or the GPU
+    one (jaxsmc up to 2²⁰ ≈ 10⁶ samples; references on the host CPU as usual)."""
+    devices = _cores() if devices is None else devices
+    if gpu:
+        ns = (1, 1024, 8192, 65536, 262144, 1048576)
+        return Plan(ns={"lv": ns, "flexarm": ns}, sample_steps=2e8, min_steps=200,
+                    max_steps=20000, ref_sizes=_ref_sizes(False), repeats=5, float64_n=65536,
+                    devices=1, gpu=True, chunk=None)
+    if quick:
+        return Plan(ns={"lv": (1, 1024, 8192, 65536), "flexarm": (1024, 8192)},
+                    sample_steps=1.5e6, min_steps=100, max_steps=2000,
+                    ref_sizes=_ref_sizes(True), repeats=3, float64_n=8192, devices=devices)
+    ns = (1, 64, 1024, 8192, 65536)
+    return Plan(ns={"lv": ns, "flexarm": ns}, sample_steps=6e6, min_steps=200, max_steps=10000,
+                ref_sizes=_ref_sizes(False), repeats=5, float64_n=8192, devices=devices)
+
+
+def _ref_sizes(quick: bool) -> dict:
+    """(N, horizon s, dtype) per reference. The per-sample loop runs a few samples and is quoted
+    per sample-step (its cost is linear in N); NumPy vectorised is timed in float32, where NumPy's
+    sin/cos are SIMD (its float64 ones are scalar on this build, ~20× slower)."""
+    return {"numpy_loop": (2, 0.1 if quick else 0.2, "float64"),
+            "numpy_vectorized": (REF_N, 0.03 if quick else 0.1, "float32"),
+            "numba": (REF_N, 0.1 if quick else 0.5, "float64")}
+
+
+def _steps_for(p: Plan, n: int) -> int:
+    steps = int(np.clip(p.sample_steps / n, p.min_steps, p.max_steps))
+    return max(p.min_steps, (steps // 100) * 100)
+
+
+# -- the whole run ----------------------------------------------------------------------------
+def machine() -> dict:
+    """The machine and software the numbers come from."""
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:  # pragma: no cover
+        pass
+    mem_gb = None
+    try:
+        with open("/proc/meminfo") as f:
+            mem_gb = int(f.readline().split()[1]) / 2**20
+    except (OSError, ValueError, IndexError):  # pragma: no cover
+        pass
+    try:
+        import numba
+
+        numba_version = numba.__version__
+    except ImportError:
+        numba_version = None
+    return {"cpu": cpu, "cores": _cores(), "memory_gb": mem_gb, "platform": platform.platform(),
+            "python": platform.python_version(), "jax": jax.__version__,
+            "numpy": np.__version__, "numba": numba_version,
+            "devices": [str(d) for d in jax.devices()], "load_average": list(os.getloadavg())}
+
+
+def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
+    """Run plan ``p`` (default: the full CPU plan); returns the results dict (see ``jaxsmc bench
+    --json``): per loop throughput, ratios, roofline fraction, compile time, peak RSS, machine."""
+    p = plan() if p is None else p
+    out = {"machine": machine(), "plan": dataclasses.asdict(p), "loops": {}}
+    for name in loops:
+        loop = LOOPS[name]
+        res = {"description": loop.description, "scenario": loop.scenario,
+               "controller": loop.controller, "jaxsmc": {}}
+        for n in p.ns[name]:
+            steps = _steps_for(p, n)
+            spec = {"loop": name, "n": n, "t_final": steps * 1e-3, "repeats": p.repeats,
+                    "cost": n == REF_N, "matmul": n == REF_N}
+            progress(f"[bench] {name}: jaxsmc N={n} ({steps} steps)")
+            res["jaxsmc"][str(n)] = _spawn("jaxsmc", spec, p.devices)
+            if p.chunk and n > p.chunk and n >= REF_N:
+                progress(f"[bench] {name}: jaxsmc N={n} in chunks of {p.chunk} (proposed)")
+                res.setdefault("jaxsmc_chunked", {})[str(n)] = _spawn(
+                    "jaxsmc", {**spec, "chunk": p.chunk, "cost": False, "matmul": False},
+                    p.devices)
+        if p.float64_n:
+            steps = _steps_for(p, p.float64_n)
+            progress(f"[bench] {name}: jaxsmc float64 N={p.float64_n}")
+            res["jaxsmc_float64"] = _spawn("jaxsmc", {"loop": name, "n": p.float64_n,
+                                                      "t_final": steps * 1e-3,
+                                                      "repeats": p.repeats, "float64": True},
+                                           p.devices)
+        if p.references:
+            progress(f"[bench] {name}: references (check, then time)")
+            res["references"] = _spawn("references", {"loop": name, "impls": list(REF_IMPLS),
+                                                      "sizes": p.ref_sizes,
+                                                      "repeats": p.repeats}, None)
+        out["loops"][name] = _summarise(res)
+    out["machine"]["load_average_end"] = list(os.getloadavg())
+    return out
+
+
+def _summarise(res: dict) -> dict:
+    """Add the headline keys: throughput, ratios, roofline_fraction, compile_s, peak_rss_mb."""
+    jx = res["jaxsmc"]
+    thr = {"jaxsmc": {n: r["throughput"] for n, r in jx.items()}}
+    if "jaxsmc_chunked" in res:
+        thr["jaxsmc_chunked"] = {n: r["throughput"] for n, r in res["jaxsmc_chunked"].items()}
+    refs = res.get("references", {}).get("timing", {})
+    for impl in REF_IMPLS:
+        if impl in refs:
+            thr[impl] = refs[impl]["throughput"]
+    base = jx.get(str(REF_N), {}).get("throughput")
+    ratios = {impl: base / thr[impl] for impl in REF_IMPLS if impl in thr and base}
+    head = jx.get(str(REF_N), {})
+    roofline = None
+    if "cost" in head and "matmul" in head:
+        roofline = head["cost"]["flops"] * head["throughput"] / head["matmul"]["flops_per_s"]
+    return {**res, "throughput": thr, "ratios": ratios, "roofline_fraction": roofline,
+            "compile_s": {n: r["compile_s"] for n, r in jx.items()},
+            "peak_rss_mb": {n: r["peak_rss_mb"] for n, r in jx.items()}}
+
+
+def format_table(results: dict) -> str:
+    """A plain-text summary of ``run``'s results."""
+    lines = []
+    for name, r in results["loops"].items():
+        lines.append(f"{name}: {r['description']}")
+        lines.append(f"  {'N':>8} {'sample-steps/s':>15} {'compile s':>10} {'peak RSS MB':>12}")
+        for n, v in r["throughput"]["jaxsmc"].items():
+            lines.append(f"  {n:>8} {v:15.3g} {r['compile_s'][n]:10.1f} {r['peak_rss_mb'][n]:12.0f}")
+        for n, v in r["throughput"].get("jaxsmc_chunked", {}).items():
+            lines.append(f"  {n:>8} {v:15.3g}  (chunks of {r['jaxsmc_chunked'][n]['chunk']}, "
+                         "proposed)")
+        for impl in REF_IMPLS:
+            if impl in r["throughput"]:
+                t = r["references"]["timing"][impl]
+                lines.append(f"  {impl:>17} N={t['n']:<6} {r['throughput'][impl]:10.3g} "
+                             f"sample-steps/s   jaxsmc@{REF_N} is {r['ratios'].get(impl, 0):.3g}x")
+        for impl, c in r.get("references", {}).get("check", {}).items():
+            if "max_rel" in c:
+                lines.append(f"  check {impl}: max rel dev {c['max_rel']:.1e} "
+                             f"(tol {c['rtol']:.0e}) {'ok' if c['ok'] else 'FAILED'}")
+        if r.get("roofline_fraction") is not None:
+            head = r["jaxsmc"][str(REF_N)]
+            lines.append(f"  cost/sample-step: {head['cost']['flops']:.0f} flops, "
+                         f"{head['cost']['transcendentals']:.0f} transcendentals; matmul "
+                         f"{head['matmul']['flops_per_s'] / 1e9:.0f} GFLOP/s; roofline fraction "
+                         f"{100 * r['roofline_fraction']:.1f} %")
+        if "jaxsmc_float64" in r:
+            f64 = r["jaxsmc_float64"]
+            lines.append(f"  float64 at N={f64['n']}: {f64['throughput']:.3g} sample-steps/s")
+    m = results["machine"]
+    lines.append(f"machine: {m['cpu']}, {m['cores']} cores, jax {m['jax']}, load average "
+                 f"{m['load_average'][0]:.1f} -> {m.get('load_average_end', [0])[0]:.1f}")
+    return "\n".join(lines)
+
+
+def _child_main(spec_json: str) -> int:
+    spec = json.loads(spec_json)
+    out = _TASKS[spec.pop("task")](spec)
+    print(json.dumps(out), flush=True)
+    if spec.get("max_wait_s") is not None:
+        os._exit(0)  # do not wait for a long run still in flight
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--child":
+        sys.exit(_child_main(sys.argv[2]))
+    sys.exit("usage: python -m jaxsmc.bench.harness --child SPEC_JSON (internal)")
