@@ -13,7 +13,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
+
+# A reproduction compares errors of 1e-5 rad on angles near 1.5 rad: float64 throughout.
+jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import md_table, parse_args, write_json  # noqa: E402
@@ -42,7 +46,9 @@ def run(name, controller, smoke):
     if smoke:  # the first fault only, and a short run around it
         sc = sc.replace(t_final=21.0)
         onsets = onsets[:1]
-    return js.simulate(sc, log_every=20, metrics=metrics_for(onsets)), onsets
+    # Log every step: the super-twisting laws chatter with a two-step period, which any even
+    # decimation would alias into a spurious offset.
+    return js.simulate(sc, log_every=1, metrics=metrics_for(onsets)), onsets
 
 
 def chattering_of(tr):
@@ -55,12 +61,12 @@ def figures(name, trs, onsets, out):
     deg = np.rad2deg
     fig, axes = new_figure(3, 3, width=13, row_height=2.3)
     for j, ax_name in enumerate(AXES):
-        first = next(iter(trs.values()))
+        first = next(iter(trs.values()))  # every run has the same command
         axes[j, 0].plot(first.t, deg(first.r[:, j]), "k--", lw=1.2, label="command x1d")
         for c, tr in trs.items():
             axes[j, 0].plot(tr.t, deg(tr.x[:, j]), lw=0.9, label=c)
             axes[j, 1].plot(tr.t, deg(tr.e[:, j]), lw=0.9, label=c)
-            axes[j, 2].plot(tr.t, deg(tr.x[:, 3 + j]), lw=0.9, label=c)
+            axes[j, 2].plot(tr.t, deg(tr.x[:, 3 + j]), lw=0.5, label=c)
         axes[j, 0].set_ylabel(f"{ax_name} [deg]")
         axes[j, 1].set_ylabel(f"{ax_name} error [deg]")
         axes[j, 2].set_ylabel(f"ω_{ax_name} [deg/s]")
