@@ -35,6 +35,21 @@ AXES = ("roll", "yaw", "pitch")
 WINDOW = 2.0
 
 
+NOTES = """\
+- In radians every controller meets the paper's bounds by a wide margin; in degrees none does, the
+  paper's own law included (its roll error just after the 20 s faults is ≈ 0.0044° against 0.004°
+  and ≈ 0.0057° against 0.003°). The paper's unit is probably the radian.
+- The low peak errors of adaptive-sta and sta come with extreme chattering: with λ = 88 sampled at
+  1 kHz the super-twisting loop settles into a two-step cycle (|s| ≈ (λ·dt/2)² ≈ 1.9e-3) and the
+  equivalent deflection flips by several radians every millisecond (total variation ≈ 2.5e4 rad/s,
+  all of the control energy above 10 Hz). No real engine follows that; with the ±10°, 20°/s engine
+  limits switched on (`LVParams(limit_engines=True)`) adaptive-sta diverges. The paper shows no
+  deflection plot.
+- smc's roll error (≈ 2.5e-4 rad) is there before any fault: sampled sign switching, not the fault.
+  smc-bl tracks to ≈ 1e-9 rad before the faults and chatters least, at the price of a larger
+  error after them."""
+
+
 def metrics_for(onsets):
     return (IntegralErrors(), PeakError(windows=tuple((t, t + WINDOW) for t in onsets)),
             ControlEffort(), Chattering(cutoff=10.0))
@@ -187,7 +202,8 @@ def main():
         lines += [f"Lowest peak error: **{v['lowest_peak_error']}**; least chattering (total "
                   f"variation): **{v['least_chattering']}**.", ""]
         lines += [f"![{f}]({f})" for f in figs[name]] + [""]
-    lines += ["## Chattering", "", f"![chattering]({chat_fig})", ""]
+    lines += ["## Chattering", "", f"![chattering]({chat_fig})", "",
+              "## What matches the paper and what does not", "", NOTES, ""]
     (args.out / "report.md").write_text("\n".join(lines))
     print(f"report: {args.out / 'report.md'}")
 
