@@ -159,6 +159,8 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
                 ax.scatter(inputs[k][okc], _scalar(mc, metric)[okc], s=4, alpha=0.4, label=mc.controller)
             ax.set_xlabel(k)
             ax.set_ylabel(metric.upper())
+            if all((_scalar(mc, metric)[~mc.failed] > 0).all() for mc in results):
+                ax.set_yscale("log")  # metrics span decades across controllers
             ax.set_title(f"Spearman ρ = {rho[k]:+.2f} ({first.controller})", fontsize=9)
             ax.grid(alpha=0.3)
         axes[0, 0].legend(fontsize=7, markerscale=3)
