@@ -1,4 +1,4 @@
-"""Benchmarks of jaxsmc against the usual alternatives: ``jaxsmc bench`` and ``studies/benchmarks.py``.
+"""Benchmarks of jaxsmc against the usual alternatives: the bench command and study.
 
 ``main(argv)`` is the ``jaxsmc bench [--quick] [--json out.json]`` command; ``harness`` holds the
 measurements, ``reference_lv``/``reference_flexarm`` the NumPy and Numba versions of the two closed

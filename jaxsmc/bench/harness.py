@@ -48,7 +48,8 @@ from jaxsmc.sim.rollout import rollout
 
 __all__ = ["LOOPS", "Loop", "BENCH_METRICS", "FaultsInHorizon", "WithoutSensorNoise", "Plan",
            "plan", "run", "machine", "format_table", "step_cost", "draw_batch", "check",
-           "divergence", "matmul_flops"]
+           "divergence", "matmul_flops", "horizon_sweep", "rules_sweep", "cpu_xla_flags",
+           "chunked_batch_rollout"]
 
 REF_IMPLS = ("numpy_loop", "numpy_vectorized", "numba")
 REF_N = 8192  # the size the ratios are quoted at
@@ -276,16 +277,25 @@ def _timed(fn, repeats: int) -> list[float]:
     return out
 
 
-@partial(jax.jit, static_argnames=("sampler", "metrics", "chunk"))
-def chunked_batch_rollout(sc, sampler, key, indices, metrics, chunk):
-    """``batch_rollout`` run ``chunk`` samples at a time (``lax.map`` with ``batch_size``): the
-    per-step working set of a chunk stays in cache (the proposed change to ``sim.batch``)."""
+def _chunked(sc, sampler, key, indices, metrics, chunk):
     def one(i):
         return _one(sc, sampler, key, i, metrics, None)
 
     if chunk >= indices.shape[0]:
         return jax.vmap(one)(indices)
     return jax.lax.map(one, indices, batch_size=chunk)
+
+
+@partial(jax.jit, static_argnames=("sampler", "metrics", "chunk", "mesh"))
+def chunked_batch_rollout(sc, sampler, key, indices, metrics, chunk, mesh=None):
+    """``batch_rollout`` run ``chunk`` samples at a time (``lax.map`` with ``batch_size``), on each
+    device's shard of ``indices`` when a ``mesh`` is given: a chunk's per-step working set stays
+    in cache (the change proposed for ``sim.batch``)."""
+    if mesh is None:
+        return _chunked(sc, sampler, key, indices, metrics, chunk)
+    spec = PartitionSpec("batch")
+    return jax.shard_map(lambda i: _chunked(sc, sampler, key, i, metrics, chunk), mesh=mesh,
+                         in_specs=spec, out_specs=spec, check_vma=False)(indices)
 
 
 def _task_jaxsmc(spec: dict) -> dict:
@@ -299,19 +309,20 @@ def _task_jaxsmc(spec: dict) -> dict:
     devices = jax.local_devices()
     nd = len(devices) if n % len(devices) == 0 else 1
     idx = jnp.arange(n, dtype=jnp.int32)
-    if nd > 1:
-        idx = jax.device_put(idx, NamedSharding(Mesh(np.array(devices), ("batch",)),
-                                                PartitionSpec("batch")))
+    mesh = Mesh(np.array(devices), ("batch",)) if nd > 1 else None
+    if mesh is not None:
+        idx = jax.device_put(idx, NamedSharding(mesh, PartitionSpec("batch")))
     key = jax.random.key(0)
     runner = batch_rollout if not spec.get("chunk") else chunked_batch_rollout
-    extra = {"chunk": int(spec["chunk"])} if spec.get("chunk") else {}
+    extra = {"chunk": int(spec["chunk"]), "mesh": mesh} if spec.get("chunk") else {}
     t0 = time.perf_counter()
     lowered = runner.lower(sc, sampler, key, idx, metrics=BENCH_METRICS, **extra)
     t1 = time.perf_counter()
     compiled = lowered.compile()
     t2 = time.perf_counter()
     mem = compiled.memory_analysis()
-    out = {"n": n, "chunk": spec.get("chunk"), "t_final": t_final, "n_steps": sc.n_steps, "dtype": str(np.dtype(dtype)),
+    out = {"n": n, "chunk": spec.get("chunk"), "t_final": t_final, "n_steps": sc.n_steps,
+           "dtype": str(np.dtype(dtype)), "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "devices": nd, "backend": jax.default_backend(), "lower_s": t1 - t0,
            "compile_s": t2 - t0, "xla_compile_s": t2 - t1, "rss_base_mb": base_rss,
            "xla_temp_mb": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
@@ -352,46 +363,65 @@ def _task_references(spec: dict) -> dict:
         ref.run_numba(ref.problem(draw_batch(sc, sampler, 2)))
         out["numba_compile_s"] = time.perf_counter() - t0
     out["check"] = check(loop, impls=spec["impls"])
-    sizes = spec["sizes"]
+    sizes, by_n = spec["sizes"], spec.get("by_n", {})
     for impl in spec["impls"]:
         fn = _ref_fn(ref, impl)
         if fn is None or not out["check"][impl].get("ok"):
             continue
         n, t_final, dtype = sizes[impl]
-        sc, sampler = loop.build(t_final)
-        prob = ref.problem(draw_batch(sc.astype(jnp.float32), sampler, n)).astype(dtype)
-        entry = {"n": n, "t_final": t_final, "n_steps": prob.n_steps, "dtype": dtype}
-        runs = _timed(lambda fn=fn, prob=prob: fn(prob), int(spec["repeats"]))
-        entry.update(run_s=runs, run_s_median=statistics.median(runs),
-                     throughput=n * prob.n_steps / statistics.median(runs))
-        out["timing"][impl] = entry
+        out["timing"][impl] = _time_reference(loop, ref, fn, n, t_final, dtype, spec["repeats"])
+        for n2, t2 in by_n.get(impl, ()):
+            if n2 != n:
+                out.setdefault("timing_by_n", {}).setdefault(impl, {})[str(n2)] = (
+                    _time_reference(loop, ref, fn, n2, t2, dtype, min(3, spec["repeats"])))
     out["peak_rss_mb"] = _rss_mb()
     return out
+
+
+def _time_reference(loop, ref, fn, n, t_final, dtype, repeats) -> dict:
+    sc, sampler = loop.build(t_final)
+    prob = ref.problem(draw_batch(sc.astype(jnp.float32), sampler, n)).astype(dtype)
+    runs = _timed(lambda: fn(prob), int(repeats))
+    return {"n": n, "t_final": t_final, "n_steps": prob.n_steps, "dtype": dtype, "run_s": runs,
+            "run_s_median": statistics.median(runs),
+            "throughput": n * prob.n_steps / statistics.median(runs)}
 
 
 _TASKS = {"jaxsmc": _task_jaxsmc, "references": _task_references}
 
 
-def _child_env(kind: str, devices: int | None) -> dict:
+def cpu_xla_flags(devices: int) -> str:
+    """The XLA flags the jaxsmc runs use on a CPU host: one host device per core (``run_batch``
+    shards the samples over them; XLA:CPU runs one program per device in parallel, while a single
+    device's loop kernels mostly stay on one thread) and XLA's YNNPACK fusions off (they take the
+    fuzzy basis's small per-sample matrix product, measured ~20 % slower than XLA's own loops)."""
+    flags = ["--xla_cpu_experimental_ynn_fusion_type="]
+    if devices > 1:
+        flags.insert(0, f"--xla_force_host_platform_device_count={devices}")
+    return " ".join(flags)
+
+
+def _child_env(task: str, devices: int | None, x64: bool = False,
+               xla_flags: str | None = None) -> dict:
     env = dict(os.environ)
-    if kind == "jaxsmc" and devices and devices > 1:
-        flags = env.get("XLA_FLAGS", "")
-        if "xla_force_host_platform_device_count" not in flags:
-            env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
-    if kind == "references":
+    if task == "jaxsmc":
+        flags = xla_flags if xla_flags is not None else cpu_xla_flags(devices or 1)
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {flags}".strip()
+        if x64:
+            env["JAX_ENABLE_X64"] = "1"
+    if task == "references":
         # NumPy's small matmuls run faster single-threaded; Numba keeps its own thread pool.
         env.setdefault("OPENBLAS_NUM_THREADS", "1")
         env.setdefault("OMP_NUM_THREADS", "1")
-    if kind == "jaxsmc_x64":
-        env["JAX_ENABLE_X64"] = "1"
     return env
 
 
-def _spawn(task: str, spec: dict, devices: int | None, timeout: float = 1200.0) -> dict:
-    kind = "jaxsmc_x64" if spec.get("float64") else task
-    env = _child_env(kind, devices if task == "jaxsmc" else None)
-    cmd = [sys.executable, "-m", "jaxsmc.bench.harness", "--child", json.dumps({**spec,
-                                                                                "task": task})]
+def _spawn(task: str, spec: dict, devices: int | None, timeout: float = 1200.0,
+           xla_flags: str | None = None) -> dict:
+    """Run one measurement in a child process; ``xla_flags`` replaces ``cpu_xla_flags``."""
+    env = _child_env(task, devices, bool(spec.get("float64")), xla_flags)
+    cmd = [sys.executable, "-m", "jaxsmc.bench.harness", "--child",
+           json.dumps({**spec, "task": task})]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     if r.returncode != 0 or not lines:
@@ -406,10 +436,11 @@ class Plan:
 
     ``ns``: jaxsmc sizes per loop; ``sample_steps``: work per jaxsmc run (horizon = this / N steps,
     clipped to [``min_steps``, ``max_steps``]); ``ref_sizes``: (N, t_final, dtype) per reference;
-    ``repeats``; ``float64_n``: the size of the float64 jaxsmc run (None: skip); ``devices``:
+    ``repeats``; ``float64_n``: {loop: size of its float64 jaxsmc run}; ``devices``:
     host devices of the jaxsmc children (CPU); ``gpu``: the run is on an accelerator;
-    ``references``: time the references too; ``chunk``: also time jaxsmc at N ≥ 8 192 run in
-    chunks of this many samples (``chunked_batch_rollout``; None: skip).
+    ``references``: time the references too; ``chunk``: also time jaxsmc at N ≥ ``chunk_from``
+    run in chunks of this many samples per device (``chunked_batch_rollout``; None: skip);
+    ``ref_by_n``: {reference: ((N, horizon s), ...)} further sizes to time it at.
     """
 
     ns: dict
@@ -418,11 +449,13 @@ class Plan:
     max_steps: int
     ref_sizes: dict
     repeats: int
-    float64_n: int | None
+    float64_n: dict
     devices: int
     gpu: bool = False
     references: bool = True
     chunk: int | None = 1024
+    chunk_from: int = REF_N
+    ref_by_n: dict = dataclasses.field(default_factory=dict)
 
 
 def _cores() -> int:
@@ -439,15 +472,19 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
     if gpu:
         ns = (1, 1024, 8192, 65536, 262144, 1048576)
         return Plan(ns={"lv": ns, "flexarm": ns}, sample_steps=2e8, min_steps=200,
-                    max_steps=20000, ref_sizes=_ref_sizes(False), repeats=5, float64_n=65536,
+                    max_steps=20000, ref_sizes=_ref_sizes(False), repeats=5,
+                    float64_n={"lv": 65536, "flexarm": 65536},
                     devices=1, gpu=True, chunk=None)
     if quick:
-        return Plan(ns={"lv": (1, 1024, 8192, 65536), "flexarm": (1024, 8192)},
-                    sample_steps=1.5e6, min_steps=100, max_steps=2000,
-                    ref_sizes=_ref_sizes(True), repeats=3, float64_n=8192, devices=devices)
+        return Plan(ns={"lv": (64, 8192, 65536), "flexarm": (8192,)}, sample_steps=1.5e6,
+                    min_steps=100, max_steps=2000, ref_sizes=_ref_sizes(True), repeats=3,
+                    float64_n={"lv": REF_N}, devices=devices, chunk=1024, chunk_from=65536)
     ns = (1, 64, 1024, 8192, 65536)
+    sweep = tuple((n, float(np.clip(round(2e6 / n) * 1e-3, 0.03, 0.5))) for n in ns[1:])
     return Plan(ns={"lv": ns, "flexarm": ns}, sample_steps=6e6, min_steps=200, max_steps=10000,
-                ref_sizes=_ref_sizes(False), repeats=5, float64_n=8192, devices=devices)
+                ref_sizes=_ref_sizes(False), repeats=5,
+                float64_n={"lv": REF_N, "flexarm": REF_N}, devices=devices,
+                ref_by_n={"numpy_vectorized": sweep, "numba": sweep})
 
 
 def _ref_sizes(quick: bool) -> dict:
@@ -507,15 +544,16 @@ def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
                     "cost": n == REF_N, "matmul": n == REF_N}
             progress(f"[bench] {name}: jaxsmc N={n} ({steps} steps)")
             res["jaxsmc"][str(n)] = _spawn("jaxsmc", spec, p.devices)
-            if p.chunk and n > p.chunk and n >= REF_N:
+            if p.chunk and n > p.chunk and n >= p.chunk_from:
                 progress(f"[bench] {name}: jaxsmc N={n} in chunks of {p.chunk} (proposed)")
                 res.setdefault("jaxsmc_chunked", {})[str(n)] = _spawn(
                     "jaxsmc", {**spec, "chunk": p.chunk, "cost": False, "matmul": False},
                     p.devices)
-        if p.float64_n:
-            steps = _steps_for(p, p.float64_n)
-            progress(f"[bench] {name}: jaxsmc float64 N={p.float64_n}")
-            res["jaxsmc_float64"] = _spawn("jaxsmc", {"loop": name, "n": p.float64_n,
+        n64 = p.float64_n.get(name)
+        if n64:
+            steps = _steps_for(p, n64)
+            progress(f"[bench] {name}: jaxsmc float64 N={n64}")
+            res["jaxsmc_float64"] = _spawn("jaxsmc", {"loop": name, "n": n64,
                                                       "t_final": steps * 1e-3,
                                                       "repeats": p.repeats, "float64": True},
                                            p.devices)
@@ -523,10 +561,38 @@ def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
             progress(f"[bench] {name}: references (check, then time)")
             res["references"] = _spawn("references", {"loop": name, "impls": list(REF_IMPLS),
                                                       "sizes": p.ref_sizes,
+                                                      "by_n": p.ref_by_n,
                                                       "repeats": p.repeats}, None)
         out["loops"][name] = _summarise(res)
     out["machine"]["load_average_end"] = list(os.getloadavg())
     return out
+
+
+def horizon_sweep(loop: str, n: int, horizons, devices: int | None = None,
+                  max_wait_s: float = 20.0, progress=print) -> list[dict]:
+    """Compile time and peak memory against the horizon at ``n`` samples (one child each; a run
+    still going after ``max_wait_s`` has its RSS sampled in flight: buffers exist from launch)."""
+    devices = _cores() if devices is None else devices
+    rows = []
+    for t in horizons:
+        progress(f"[bench] {loop}: memory at N={n}, horizon {t:g} s")
+        rows.append(_spawn("jaxsmc", {"loop": loop, "n": n, "t_final": float(t), "repeats": 1,
+                                      "max_wait_s": max_wait_s}, devices))
+    return rows
+
+
+def rules_sweep(n: int, rules, t_final: float, repeats: int = 3, devices: int | None = None,
+                progress=print) -> list[dict]:
+    """Launch-vehicle throughput, compile time and cost per sample-step against the fuzzy rule
+    count m of ``adaptive-sta``."""
+    devices = _cores() if devices is None else devices
+    rows = []
+    for m in rules:
+        progress(f"[bench] lv: {m} fuzzy rules, N={n}")
+        rows.append({"rules": m, **_spawn("jaxsmc", {"loop": "lv", "n": n, "t_final": t_final,
+                                                     "repeats": repeats, "rules": m,
+                                                     "cost": True}, devices)})
+    return rows
 
 
 def _summarise(res: dict) -> dict:
@@ -539,13 +605,17 @@ def _summarise(res: dict) -> dict:
     for impl in REF_IMPLS:
         if impl in refs:
             thr[impl] = refs[impl]["throughput"]
+    by_n = {impl: {str(t["n"]): t["throughput"]} for impl, t in refs.items()}
+    for impl, rows in res.get("references", {}).get("timing_by_n", {}).items():
+        by_n[impl].update({n: t["throughput"] for n, t in rows.items()})
     base = jx.get(str(REF_N), {}).get("throughput")
     ratios = {impl: base / thr[impl] for impl in REF_IMPLS if impl in thr and base}
     head = jx.get(str(REF_N), {})
     roofline = None
     if "cost" in head and "matmul" in head:
         roofline = head["cost"]["flops"] * head["throughput"] / head["matmul"]["flops_per_s"]
-    return {**res, "throughput": thr, "ratios": ratios, "roofline_fraction": roofline,
+    return {**res, "throughput": thr, "throughput_by_n": by_n, "ratios": ratios,
+            "roofline_fraction": roofline,
             "compile_s": {n: r["compile_s"] for n, r in jx.items()},
             "peak_rss_mb": {n: r["peak_rss_mb"] for n, r in jx.items()}}
 
@@ -557,7 +627,8 @@ def format_table(results: dict) -> str:
         lines.append(f"{name}: {r['description']}")
         lines.append(f"  {'N':>8} {'sample-steps/s':>15} {'compile s':>10} {'peak RSS MB':>12}")
         for n, v in r["throughput"]["jaxsmc"].items():
-            lines.append(f"  {n:>8} {v:15.3g} {r['compile_s'][n]:10.1f} {r['peak_rss_mb'][n]:12.0f}")
+            lines.append(f"  {n:>8} {v:15.3g} {r['compile_s'][n]:10.1f} "
+                         f"{r['peak_rss_mb'][n]:12.0f}")
         for n, v in r["throughput"].get("jaxsmc_chunked", {}).items():
             lines.append(f"  {n:>8} {v:15.3g}  (chunks of {r['jaxsmc_chunked'][n]['chunk']}, "
                          "proposed)")

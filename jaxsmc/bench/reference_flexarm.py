@@ -55,7 +55,8 @@ class ArmProblem:
     def sample(self, i: int) -> ArmProblem:
         return dataclasses.replace(
             self, p={k: v[..., i] for k, v in self.p.items()},
-            m={k: v[..., 0] for k, v in self.m.items()}, g={k: v[..., 0] for k, v in self.g.items()},
+            m={k: v[..., 0] for k, v in self.m.items()},
+            g={k: v[..., 0] for k, v in self.g.items()},
             r={k: v[..., 0] for k, v in self.r.items()}, x0=self.x0[:, i])
 
     def head(self, n: int) -> ArmProblem:
@@ -82,7 +83,7 @@ def problem(batch) -> ArmProblem:
                       dt=float(batch.dt), n_steps=batch.n_steps, kc=batch.steps_per_control)
 
 
-# -- NumPy functions (leading axes the model's, optional trailing sample axis) ----------------------
+# -- NumPy functions (leading axes the model's, optional trailing sample axis) -------------------
 def _b(p):
     """b1..b10 of eqs. (7)-(12)."""
     inv12 = 1.0 / p["J11"] + 1.0 / p["J12"]

@@ -513,7 +513,8 @@ def _numba_kernel():
                 b = cphi * w1 - sphi * w2
                 x2 = (w0 + tpsi * a, b, sec * a)
                 phid = w0 + tpsi * a
-                zd = (b * sec * sec * a + tpsi * phid * b, -phid * a, sec * (phid * b + b * tpsi * a))
+                zd = (b * sec * sec * a + tpsi * phid * b, -phid * a,
+                      sec * (phid * b + b * tpsi * a))
                 h0, h1, h2 = jm[0] * w0, jm[1] * w1, jm[2] * w2
                 g0 = -(w1 * h2 - w2 * h1) / jm[0]
                 g1 = -(w2 * h0 - w0 * h2) / jm[1]

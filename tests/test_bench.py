@@ -1,0 +1,120 @@
+"""The benchmark's references agree with jaxsmc, and the bench command and study run.
+
+Benchmarks, not timed tests: nothing here asserts a speed.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsmc.bench import harness, main, reference_lv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("loop", ["lv", "flexarm"])
+def test_references_agree_with_jaxsmc_in_float64(loop):
+    res = harness.check(harness.LOOPS[loop])
+    for impl in harness.REF_IMPLS:
+        if "skipped" in res[impl]:
+            continue
+        assert res[impl]["ok"], (impl, res[impl])
+    # The float32 default stays close to the float64 run on the same drawn values.
+    assert res["jaxsmc_float32"]["max_dev_over_max_iae"] < 1e-3
+
+
+def test_check_catches_a_wrong_reference(monkeypatch):
+    """The check runs the fault paths: a reference that ignores the faults fails it."""
+    real = reference_lv._actuate
+
+    def fault_free(t, delta, prev, p):
+        p = {**p, "faults.kind": np.zeros_like(p["faults.kind"])}
+        return real(t, delta, prev, p)
+
+    monkeypatch.setattr(reference_lv, "_actuate", fault_free)
+    res = harness.check(harness.LOOPS["lv"], impls=("numpy_vectorized",))
+    assert not res["numpy_vectorized"]["ok"]
+
+
+def test_numba_missing_is_skipped(monkeypatch):
+    monkeypatch.setitem(sys.modules, "numba", None)  # `import numba` raises ImportError
+    res = harness.check(harness.LOOPS["flexarm"], impls=("numba",))
+    assert res["numba"] == {"skipped": "numba is not installed"}
+
+
+def test_lv_benchmark_faults_act_inside_the_horizon():
+    sc, sampler = harness.LOOPS["lv"].build(0.5)
+    batch = harness.draw_batch(sc, sampler, 64)
+    kind = np.asarray(batch.params.faults.kind)
+    onset = np.asarray(batch.params.faults.onset)
+    assert batch.t_final == 0.5 and np.all(kind.sum(axis=1) > 0)
+    assert np.all((onset[kind > 0] > 0) & (onset[kind > 0] < 0.5))
+    assert batch.x0.dtype == jnp.float32  # float32 is the default
+
+
+def test_step_cost_counts_one_closed_loop_step():
+    costs = {}
+    for name in ("lv", "flexarm"):
+        sc, sampler = harness.LOOPS[name].build(0.01)
+        costs[name] = harness.step_cost(harness.draw_batch(sc, sampler, 16))
+    assert costs["lv"]["flops"] > costs["flexarm"]["flops"] > 100
+    # RK4 evaluates sin/cos of the attitude four times per step, plus the controller's.
+    assert costs["lv"]["transcendentals"] >= 16
+
+
+def test_chunked_runner_matches_batch_rollout():
+    from jaxsmc.sim.batch import batch_rollout
+
+    sc, sampler = harness.LOOPS["flexarm"].build(0.05)
+    key, idx = jax.random.key(3), jnp.arange(8, dtype=jnp.int32)
+    a, _ = batch_rollout(sc, sampler, key, idx, metrics=harness.BENCH_METRICS)
+    b, _ = harness.chunked_batch_rollout(sc, sampler, key, idx, metrics=harness.BENCH_METRICS,
+                                         chunk=4)
+    for k in a.metrics:
+        np.testing.assert_allclose(b.metrics[k], a.metrics[k], rtol=1e-6, err_msg=k)
+
+
+def test_gpu_plan_is_sized_for_a_million_samples():
+    p = harness.plan(gpu=True)
+    assert max(p.ns["lv"]) >= 10**6 and p.gpu and p.devices == 1
+
+
+@pytest.mark.slow
+def test_bench_quick_writes_the_promised_json(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["--quick", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert {"cpu", "cores", "jax"} <= set(res["machine"])
+    for loop in ("lv", "flexarm"):
+        r = res["loops"][loop]
+        thr = r["throughput"]
+        assert "8192" in thr["jaxsmc"] and all(v > 0 for v in thr["jaxsmc"].values())
+        refs = ["numpy_loop", "numpy_vectorized"]
+        try:
+            import numba  # noqa: F401
+
+            refs.append("numba")
+        except ImportError:
+            pass
+        for impl in refs:
+            assert thr[impl] > 0 and r["ratios"][impl] > 0
+        assert 0 < r["roofline_fraction"] < 1
+        assert set(r["compile_s"]) == set(r["peak_rss_mb"]) == set(thr["jaxsmc"])
+
+
+@pytest.mark.slow
+def test_benchmarks_study_smoke(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "studies" / "benchmarks.py"), "--smoke",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["loops"]["lv"]["references"]["check"]["numpy_loop"]["ok"]
+    assert "## Targets" in (tmp_path / "report.md").read_text()
+    for png in ("throughput_lv.png", "memory.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
