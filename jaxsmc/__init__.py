@@ -1,9 +1,9 @@
 """jaxsmc: JAX batch simulation of sliding-mode control for Monte-Carlo robustness studies.
 
-    import jaxsmc as js
-    sc = js.scenarios.get("flexarm-regulation", controller="asosmc")
-    tr = js.simulate(sc)
-    mc = js.monte_carlo(sc, n=1024, seed=0)
+import jaxsmc as js
+sc = js.scenarios.get("flexarm-regulation", controller="asosmc")
+tr = js.simulate(sc)
+mc = js.monte_carlo(sc, n=1024, seed=0)
 """
 
 __version__ = "0.1.0"
@@ -18,7 +18,18 @@ from jaxsmc.sim.scenario import Scenario  # noqa: E402
 from jaxsmc.worstcase import worst_case  # noqa: E402
 
 __all__ = [
-    "__version__", "scenarios", "Scenario", "simulate", "rollout", "Trajectory",
-    "monte_carlo", "MonteCarloResult", "compare", "Comparison", "Dispersion", "Uncertain",
-    "sensitivity", "worst_case",
+    "__version__",
+    "scenarios",
+    "Scenario",
+    "simulate",
+    "rollout",
+    "Trajectory",
+    "monte_carlo",
+    "MonteCarloResult",
+    "compare",
+    "Comparison",
+    "Dispersion",
+    "Uncertain",
+    "sensitivity",
+    "worst_case",
 ]

@@ -43,12 +43,18 @@ class Comparison:
     def paired_success(self, level: float = 0.95) -> dict:
         """Difference of success rates (c − baseline), paired per sample."""
         base = self.results[self.baseline].success.astype(float)
-        return {name: paired_difference(mc.success.astype(float), base, level)
-                for name, mc in self.results.items() if name != self.baseline}
+        return {
+            name: paired_difference(mc.success.astype(float), base, level)
+            for name, mc in self.results.items()
+            if name != self.baseline
+        }
 
     def table(self, metric: str = "iae") -> str:
-        rows = ["| controller | success | mean " + metric + f" | Δ vs {self.baseline} (95 % CI) | "
-                "share of samples better |", "|---|---|---|---|---|"]
+        rows = [
+            "| controller | success | mean " + metric + f" | Δ vs {self.baseline} (95 % CI) | "
+            "share of samples better |",
+            "|---|---|---|---|---|",
+        ]
         paired = self.paired(metric)
         for name, mc in self.results.items():
             v = _scalar(mc, metric)[~mc.failed]
@@ -56,14 +62,17 @@ class Comparison:
                 rows.append(f"| {name} | {mc.success.mean():.3f} | {v.mean():.4g} | (baseline) | |")
             else:
                 d = paired[name]
-                rows.append(f"| {name} | {mc.success.mean():.3f} | {v.mean():.4g} | "
-                            f"{d['mean']:+.4g} [{d['ci'][0]:+.4g}, {d['ci'][1]:+.4g}] | "
-                            f"{d['share_a_better']:.3f} |")
+                rows.append(
+                    f"| {name} | {mc.success.mean():.3f} | {v.mean():.4g} | "
+                    f"{d['mean']:+.4g} [{d['ci'][0]:+.4g}, {d['ci'][1]:+.4g}] | "
+                    f"{d['share_a_better']:.3f} |"
+                )
         return "\n".join(rows)
 
 
-def compare(scenario, controllers=None, n: int = 1024, seed: int = 0, baseline: str | None = None,
-            **kwargs) -> Comparison:
+def compare(
+    scenario, controllers=None, n: int = 1024, seed: int = 0, baseline: str | None = None, **kwargs
+) -> Comparison:
     """Run ``controllers`` (default: all of the scenario's) on the same ``n`` samples.
 
     ``baseline`` defaults to the scenario's own controller (the paper's); kwargs go to monte_carlo

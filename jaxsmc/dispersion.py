@@ -60,7 +60,9 @@ class Uncertain:
     def __post_init__(self):
         for p in (self.path, *self.tied):
             if not _PATH.match(p):
-                raise ValueError(f"dispersion path {p!r} is not a dotted path like params.k1 or x0[2]")
+                raise ValueError(
+                    f"dispersion path {p!r} is not a dotted path like params.k1 or x0[2]"
+                )
         check_choice(f"distribution of {self.path}", self.dist, DISTRIBUTIONS)
         check_choice(f"mode of {self.path}", self.mode, MODES)
         bad = lambda what, v: ValueError(f"dispersion {self.path}: {what}, got {v!r}")
@@ -203,7 +205,9 @@ class Dispersion:
         """Override one entry's law, e.g. ``replace_entry('params.Ks1', low=0.5, high=1.5)``."""
         old = self.entry(path)
         new = dataclasses.replace(old, **changes)
-        return dataclasses.replace(self, entries=tuple(new if e is old else e for e in self.entries))
+        return dataclasses.replace(
+            self, entries=tuple(new if e is old else e for e in self.entries)
+        )
 
     def without(self, *paths: str) -> Dispersion:
         for p in paths:
@@ -213,7 +217,9 @@ class Dispersion:
         if self.correlation is not None:
             c = np.asarray(self.correlation)[np.ix_(keep, keep)]
             corr = tuple(map(tuple, c.tolist()))
-        return dataclasses.replace(self, entries=tuple(self.entries[i] for i in keep), correlation=corr)
+        return dataclasses.replace(
+            self, entries=tuple(self.entries[i] for i in keep), correlation=corr
+        )
 
     def with_entries(self, *entries: Uncertain) -> Dispersion:
         if self.correlation is not None:
@@ -258,7 +264,9 @@ class Dispersion:
                 elif e.mode == "add":
                     fn = lambda old, v=v: old + v
                 else:
-                    fn = lambda old, v=v: jnp.broadcast_to(v, jnp.shape(old)).astype(jnp.result_type(old))
+                    fn = lambda old, v=v: jnp.broadcast_to(v, jnp.shape(old)).astype(
+                        jnp.result_type(old)
+                    )
                 sc = _set(sc, parts, fn)
         if self.finish is not None:
             sc = self.finish(sc, {e.path: values[i] for i, e in enumerate(self.entries)})
@@ -282,15 +290,24 @@ class Dispersion:
             elif e.mode == "add":
                 out.append(0.0)
             elif e.virtual:
-                out.append(float(np.clip(e.mean, *e.box())) if e.continuous else float(e.choices[0]))
+                out.append(
+                    float(np.clip(e.mean, *e.box())) if e.continuous else float(e.choices[0])
+                )
             else:
                 out.append(float(np.ravel(np.asarray(_get(sc, _parse(e.path))))[0]))
         return np.asarray(out)
 
     def table(self) -> list[list[str]]:
         """Rows (path, law, unit, description) for documentation."""
-        return [[e.path + (f" (and {', '.join(e.tied)})" if e.tied else ""), e.describe(), e.unit,
-                 e.doc] for e in self.entries]
+        return [
+            [
+                e.path + (f" (and {', '.join(e.tied)})" if e.tied else ""),
+                e.describe(),
+                e.unit,
+                e.doc,
+            ]
+            for e in self.entries
+        ]
 
 
 _ENTRY_FIELDS = {f.name for f in dataclasses.fields(Uncertain)} - {"path"}
@@ -300,12 +317,15 @@ def apply_overrides(disp, changes: dict, correlations: dict | None = None):
     """``changes``: {path: {field: value}} for existing entries, or a full law for a new path
     (must name ``dist``); ``correlations``: {(path_a, path_b): rho}."""
     if not isinstance(disp, Dispersion):
-        raise ValueError("this scenario's sampler is a plain function; its laws cannot be overridden")
+        raise ValueError(
+            "this scenario's sampler is a plain function; its laws cannot be overridden"
+        )
     for path, fields in changes.items():
         bad = sorted(set(fields) - _ENTRY_FIELDS)
         if bad:
-            raise ValueError(f"dispersion {path}: unknown field {bad[0]!r}; fields are "
-                             f"{sorted(_ENTRY_FIELDS)}")
+            raise ValueError(
+                f"dispersion {path}: unknown field {bad[0]!r}; fields are {sorted(_ENTRY_FIELDS)}"
+            )
         if "choices" in fields:
             fields = {**fields, "choices": tuple(fields["choices"])}
         if "tied" in fields:
@@ -315,8 +335,10 @@ def apply_overrides(disp, changes: dict, correlations: dict | None = None):
         elif "dist" in fields:
             disp = disp.with_entries(Uncertain(path, **fields))
         else:
-            raise ValueError(f"unknown dispersion entry {path!r}; entries are {list(disp.names)} "
-                             "(a new entry must give its dist)")
+            raise ValueError(
+                f"unknown dispersion entry {path!r}; entries are {list(disp.names)} "
+                "(a new entry must give its dist)"
+            )
     if correlations:
         disp = disp.correlated(correlations)
     return disp
@@ -325,16 +347,16 @@ def apply_overrides(disp, changes: dict, correlations: dict | None = None):
 def load_overrides(path) -> tuple[dict, dict]:
     """Read a TOML file of dispersion overrides::
 
-        [entries."params.Ks1"]            # change a law
-        low = 0.7
-        high = 1.3
-        [entries."params.J11"]            # or add one
-        dist = "normal"
-        mean = 1.0
-        std = 0.05
-        mode = "scale"
-        [correlations]
-        "params.Ks1 params.Ks2" = 0.6     # two paths separated by a space
+    [entries."params.Ks1"]            # change a law
+    low = 0.7
+    high = 1.3
+    [entries."params.J11"]            # or add one
+    dist = "normal"
+    mean = 1.0
+    std = 0.05
+    mode = "scale"
+    [correlations]
+    "params.Ks1 params.Ks2" = 0.6     # two paths separated by a space
     """
     import tomllib
 
@@ -345,8 +367,10 @@ def load_overrides(path) -> tuple[dict, dict]:
         raise ValueError(f"cannot read dispersion file {path}: {err}") from err
     unknown = sorted(set(data) - {"entries", "correlations"})
     if unknown:
-        raise ValueError(f"dispersion file {path}: unknown table {unknown[0]!r} "
-                         "(use [entries.\"PATH\"] and [correlations])")
+        raise ValueError(
+            f"dispersion file {path}: unknown table {unknown[0]!r} "
+            '(use [entries."PATH"] and [correlations])'
+        )
     corr = {}
     for key, rho in data.get("correlations", {}).items():
         pair = key.split()

@@ -37,7 +37,11 @@ def _flatten(tree, prefix="") -> dict:
     flat = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         name = prefix + "".join(
-            f".{k.name}" if hasattr(k, "name") else f".{k.key}" if hasattr(k, "key") else f"[{k.idx}]"
+            f".{k.name}"
+            if hasattr(k, "name")
+            else f".{k.key}"
+            if hasattr(k, "key")
+            else f"[{k.idx}]"
             for k in path
         ).lstrip(".")
         flat[name] = np.asarray(leaf)
@@ -87,8 +91,12 @@ class MonteCarloResult:
             "n": self.n,
             "seed": self.seed,
             "n_failed": int(self.failed.sum()),
-            "success": {"count": k, "rate": k / self.n, "wilson95": [lo, hi],
-                        "criterion": self.success_text},
+            "success": {
+                "count": k,
+                "rate": k / self.n,
+                "wilson95": [lo, hi],
+                "criterion": self.success_text,
+            },
             "metrics": {},
         }
         for name, values in self.metrics.items():
@@ -108,16 +116,25 @@ class MonteCarloResult:
     def save(self, path) -> Path:
         path = Path(path)
         meta = {
-            "format": FORMAT, "scenario": self.scenario, "controller": self.controller,
-            "n": self.n, "seed": self.seed, "success_text": self.success_text,
+            "format": FORMAT,
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "n": self.n,
+            "seed": self.seed,
+            "success_text": self.success_text,
             "error_names": list(self.error_names),
         }
         arrays = {f"metrics/{k}": v for k, v in self.metrics.items()}
         arrays |= {f"inputs/{k}": v for k, v in self.inputs.items()}
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as f:
-            np.savez(f, __meta__=np.array(json.dumps(meta)), fail_step=self.fail_step,
-                     success=self.success, **arrays)
+            np.savez(
+                f,
+                __meta__=np.array(json.dumps(meta)),
+                fail_step=self.fail_step,
+                success=self.success,
+                **arrays,
+            )
         os.replace(tmp, path)
         return path
 
@@ -130,9 +147,18 @@ class MonteCarloResult:
                     raise ResultsFolderError(f"{path} is not a jaxsmc Monte-Carlo result")
                 metrics = {k[8:]: z[k] for k in z.files if k.startswith("metrics/")}
                 inputs = {k[7:]: z[k] for k in z.files if k.startswith("inputs/")}
-                return cls(meta["scenario"], meta["controller"], meta["n"], meta["seed"],
-                           metrics, inputs, z["fail_step"], z["success"], meta["success_text"],
-                           tuple(meta["error_names"]))
+                return cls(
+                    meta["scenario"],
+                    meta["controller"],
+                    meta["n"],
+                    meta["seed"],
+                    metrics,
+                    inputs,
+                    z["fail_step"],
+                    z["success"],
+                    meta["success_text"],
+                    tuple(meta["error_names"]),
+                )
         except (OSError, KeyError, ValueError) as err:
             if isinstance(err, ResultsFolderError):
                 raise
@@ -142,10 +168,23 @@ class MonteCarloResult:
 def fingerprint(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) -> str:
     """A hash of everything that determines the per-sample results (not of function addresses)."""
     h = hashlib.sha256()
-    parts = [__version__, jax.__version__, sc.name, sc.plant.name, sc.controller.name, sc.task,
-             sc.integrator, repr(sc.dt), repr(sc.t_final), repr(sc.control_dt),
-             _sampler_id(sampler), n, seed, chunk_size,
-             [repr(m) for m in (sc.metric_set if metrics is None else metrics)]]
+    parts = [
+        __version__,
+        jax.__version__,
+        sc.name,
+        sc.plant.name,
+        sc.controller.name,
+        sc.task,
+        sc.integrator,
+        repr(sc.dt),
+        repr(sc.t_final),
+        repr(sc.control_dt),
+        _sampler_id(sampler),
+        n,
+        seed,
+        chunk_size,
+        [repr(m) for m in (sc.metric_set if metrics is None else metrics)],
+    ]
     h.update(json.dumps(parts, default=str).encode())
     leaves = (sc.params, sc.model, sc.gains, sc.ref_params, sc.x0, sc.sensor_noise)
     for path, leaf in jax.tree_util.tree_flatten_with_path(leaves)[0]:
@@ -162,8 +201,10 @@ def _sampler_id(sampler) -> str:
     """A process-independent description of a sampler (no object addresses)."""
     if hasattr(sampler, "entries"):
         entries = [dataclasses.asdict(e) for e in sampler.entries]
-        return json.dumps([entries, sampler.correlation,
-                           _qualname(sampler.finish) if sampler.finish else None], default=str)
+        return json.dumps(
+            [entries, sampler.correlation, _qualname(sampler.finish) if sampler.finish else None],
+            default=str,
+        )
     return _qualname(sampler)
 
 
@@ -202,7 +243,9 @@ def monte_carlo(
 
     sc = scenarios.get(scenario) if isinstance(scenario, str) else scenario
     if not isinstance(sc, Scenario):
-        raise ValueError(f"scenario must be a Scenario or a registered name, got {type(scenario).__name__}")
+        raise ValueError(
+            f"scenario must be a Scenario or a registered name, got {type(scenario).__name__}"
+        )
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n (number of samples) must be a positive integer, got {n!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -258,22 +301,35 @@ def monte_carlo(
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices(f"jaxsmc-merge-{fp[:16]}")
-        chunks = [ch if ch is not None else _read_chunk(
-            folder / "chunks" / f"chunk_{c:06d}.npz", min(chunk_size, n - c * chunk_size))
-            for c, ch in enumerate(chunks)]
+        chunks = [
+            ch
+            if ch is not None
+            else _read_chunk(
+                folder / "chunks" / f"chunk_{c:06d}.npz", min(chunk_size, n - c * chunk_size)
+            )
+            for c, ch in enumerate(chunks)
+        ]
     merged = {k: np.concatenate([ch[k] for ch in chunks]) for k in chunks[0]}
     metrics_out = {k[8:]: v for k, v in merged.items() if k.startswith("metrics/")}
     inputs_out = {k[7:]: v for k, v in merged.items() if k.startswith("inputs/")}
     fail_step = merged["fail_step"]
     ok = fail_step < 0
     success = ok & np.asarray(sc.success(metrics_out), dtype=bool) if sc.success else ok
-    result = MonteCarloResult(sc.name, sc.controller.name, int(n), int(seed), metrics_out,
-                              inputs_out, fail_step, success, sc.success_text,
-                              tuple(sc.plant.error_names))
+    result = MonteCarloResult(
+        sc.name,
+        sc.controller.name,
+        int(n),
+        int(seed),
+        metrics_out,
+        inputs_out,
+        fail_step,
+        success,
+        sc.success_text,
+        tuple(sc.plant.error_names),
+    )
     if folder is not None and proc == 0:
         result.save(folder / "result.npz")
     return result
-
 
 
 def _write_atomic(path: Path, data: dict) -> None:
@@ -299,15 +355,23 @@ def _read_chunk(path: Path, expected: int) -> dict:
 def _prepare_folder(out, fp, n, seed, chunk_size, n_chunks, resume) -> Path:
     folder = Path(out)
     manifest = folder / MANIFEST
-    want = {"format": FORMAT, "fingerprint": fp, "n": n, "seed": seed, "chunk_size": chunk_size,
-            "n_chunks": n_chunks}
+    want = {
+        "format": FORMAT,
+        "fingerprint": fp,
+        "n": n,
+        "seed": seed,
+        "chunk_size": chunk_size,
+        "n_chunks": n_chunks,
+    }
     if manifest.exists():
         try:
             have = json.loads(manifest.read_text())
         except (OSError, ValueError) as err:
             raise ResultsFolderError(f"{manifest} is corrupted ({err}); use another --out") from err
         if have.get("format") != FORMAT:
-            raise ResultsFolderError(f"{folder} is not a jaxsmc Monte-Carlo folder; use another --out")
+            raise ResultsFolderError(
+                f"{folder} is not a jaxsmc Monte-Carlo folder; use another --out"
+            )
         if not resume:
             raise ResultsFolderError(
                 f"{folder} already holds a Monte-Carlo run; pass --resume to continue it or choose "

@@ -38,4 +38,8 @@ def describe(spec) -> str:
     if callable(spec):
         return getattr(spec, "__name__", "objective")
     m = _SPEC.match(str(spec))
-    return f"{m.group(1)} component {m.group(2)}" if m and m.group(2) else f"{spec} (sum over components)"
+    return (
+        f"{m.group(1)} component {m.group(2)}"
+        if m and m.group(2)
+        else f"{spec} (sum over components)"
+    )

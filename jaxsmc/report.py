@@ -25,7 +25,9 @@ def _columns(n: int, source: dict, prefix: str, labels=None) -> dict:
         if v.shape[1] == 1:
             cols[prefix + name] = v[:, 0]
         else:
-            names = labels if labels is not None and len(labels) == v.shape[1] else range(v.shape[1])
+            names = (
+                labels if labels is not None and len(labels) == v.shape[1] else range(v.shape[1])
+            )
             for j, lab in enumerate(names):
                 cols[f"{prefix}{name}.{lab}"] = v[:, j]
     return cols
@@ -41,9 +43,13 @@ def input_table(mc: MonteCarloResult, varying_only: bool = True) -> dict:
 
 def sample_table(mc: MonteCarloResult) -> dict:
     """One row per sample: index, success, fail_step, every metric component and sampled input."""
-    return {"sample": np.arange(mc.n), "success": mc.success.astype(int), "fail_step": mc.fail_step,
-            **_columns(mc.n, mc.metrics, "", list(mc.error_names)),
-            **{f"input.{k}": v for k, v in input_table(mc).items()}}
+    return {
+        "sample": np.arange(mc.n),
+        "success": mc.success.astype(int),
+        "fail_step": mc.fail_step,
+        **_columns(mc.n, mc.metrics, "", list(mc.error_names)),
+        **{f"input.{k}": v for k, v in input_table(mc).items()},
+    }
 
 
 def write_table(path: Path, table: dict) -> Path:
@@ -75,7 +81,11 @@ def envelopes(sc, sampler, seed: int, n_traj: int = 64, points: int = 200) -> di
     t = np.asarray(res.log["t"][0])
     e = np.abs(np.asarray(res.log["e"]))  # (n, T, ne)
     ok = np.asarray(res.fail_step) < 0
-    q = np.percentile(e[ok], [5, 50, 95, 100], axis=0) if ok.any() else np.full((4, *e.shape[1:]), np.nan)
+    q = (
+        np.percentile(e[ok], [5, 50, 95, 100], axis=0)
+        if ok.any()
+        else np.full((4, *e.shape[1:]), np.nan)
+    )
     return {"t": t, "p5": q[0], "p50": q[1], "p95": q[2], "max": q[3], "n": int(ok.sum())}
 
 
@@ -93,8 +103,17 @@ def _scalar(mc, metric):
     return np.asarray(mc.metrics[metric], dtype=np.float64).reshape(mc.n, -1).sum(axis=1)
 
 
-def write_report(results, out, metric: str = "iae", title: str | None = None, scenario=None,
-                 sampler=None, n_envelope: int = 64, sensitivity=None, worst=None) -> Path:
+def write_report(
+    results,
+    out,
+    metric: str = "iae",
+    title: str | None = None,
+    scenario=None,
+    sampler=None,
+    n_envelope: int = 64,
+    sensitivity=None,
+    worst=None,
+) -> Path:
     """Write the report folder for one or several MonteCarloResults (one per controller, same
     samples): summary.json, samples_<controller>.(parquet|csv), inputs.(parquet|csv), figures and
     report.md. With ``scenario`` and ``sampler`` it adds error envelopes; ``sensitivity``
@@ -107,8 +126,12 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
     first = results[0]
     summaries = {mc.controller: mc.summary() for mc in results}
     (out / "summary.json").write_text(json.dumps(summaries, indent=2))
-    tables = [write_table(out / f"samples_{mc.controller}", sample_table(mc)).name for mc in results]
-    inputs_file = write_table(out / "inputs", {"sample": np.arange(first.n), **input_table(first)}).name
+    tables = [
+        write_table(out / f"samples_{mc.controller}", sample_table(mc)).name for mc in results
+    ]
+    inputs_file = write_table(
+        out / "inputs", {"sample": np.arange(first.n), **input_table(first)}
+    ).name
     figs = []
 
     fig, axes = new_figure(1, 2, width=11, row_height=3.2, sharex=False)
@@ -126,8 +149,12 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
     figs.append(("Distribution per controller", save(fig, out / f"{metric}_distribution.png").name))
 
     if scenario is not None and sampler is not None:
-        env = {mc.controller: envelopes(scenario.replace(controller=mc.controller), sampler,
-                                        first.seed, n_envelope) for mc in results}
+        env = {
+            mc.controller: envelopes(
+                scenario.replace(controller=mc.controller), sampler, first.seed, n_envelope
+            )
+            for mc in results
+        }
         ne = next(iter(env.values()))["p50"].shape[-1]
         names = scenario.plant.error_names or tuple(f"e{i}" for i in range(ne))
         fig, axes = new_figure(ne, 1, width=9, row_height=2.2)
@@ -156,7 +183,9 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
         for ax, k in zip(axes[0], top):
             for mc in results:
                 okc = ~mc.failed
-                ax.scatter(inputs[k][okc], _scalar(mc, metric)[okc], s=4, alpha=0.4, label=mc.controller)
+                ax.scatter(
+                    inputs[k][okc], _scalar(mc, metric)[okc], s=4, alpha=0.4, label=mc.controller
+                )
             ax.set_xlabel(k)
             ax.set_ylabel(metric.upper())
             if all((_scalar(mc, metric)[~mc.failed] > 0).all() for mc in results):
@@ -167,11 +196,16 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
         fig.suptitle(f"{metric.upper()} against the most influential inputs")
         figs.append(("Metric against the top inputs", save(fig, out / "metric_vs_inputs.png").name))
 
-    lines = [f"# Monte-Carlo report: {title or first.scenario}", "",
-             f"{first.n} samples, seed {first.seed}; every controller on the same samples (common "
-             f"random numbers). Success criterion: {first.success_text or 'no divergence'}.", "",
-             f"| controller | success | Wilson 95 % | Clopper-Pearson 95 % | diverged | {metric} mean | "
-             "p50 | p95 | p99 | CVaR95 | worst |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Monte-Carlo report: {title or first.scenario}",
+        "",
+        f"{first.n} samples, seed {first.seed}; every controller on the same samples (common "
+        f"random numbers). Success criterion: {first.success_text or 'no divergence'}.",
+        "",
+        f"| controller | success | Wilson 95 % | Clopper-Pearson 95 % | diverged | {metric} mean | "
+        "p50 | p95 | p99 | CVaR95 | worst |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     from jaxsmc.stats import clopper_pearson_interval, cvar
 
     for mc in results:
@@ -180,41 +214,67 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
         q = np.percentile(v, [50, 95, 99]) if v.size else [np.nan] * 3
         lo, hi = s["success"]["wilson95"]
         clo, chi = clopper_pearson_interval(s["success"]["count"], mc.n)
-        lines.append(f"| {mc.controller} | {s['success']['rate']:.4f} | [{lo:.4f}, {hi:.4f}] | "
-                     f"[{clo:.4f}, {chi:.4f}] | {s['n_failed']} | "
-                     f"{v.mean() if v.size else np.nan:.4g} | {q[0]:.4g} | {q[1]:.4g} | {q[2]:.4g} | "
-                     f"{cvar(v) if v.size else np.nan:.4g} | {v.max() if v.size else np.nan:.4g} |")
+        lines.append(
+            f"| {mc.controller} | {s['success']['rate']:.4f} | [{lo:.4f}, {hi:.4f}] | "
+            f"[{clo:.4f}, {chi:.4f}] | {s['n_failed']} | "
+            f"{v.mean() if v.size else np.nan:.4g} | {q[0]:.4g} | {q[1]:.4g} | {q[2]:.4g} | "
+            f"{cvar(v) if v.size else np.nan:.4g} | {v.max() if v.size else np.nan:.4g} |"
+        )
     if len(results) > 1:
         from jaxsmc.compare import Comparison
 
         comp = Comparison({mc.controller: mc for mc in results}, first.controller)
-        lines += ["", f"## Paired comparison against {first.controller}", "",
-                  f"Δ = {metric}(controller) − {metric}({first.controller}) per sample, over samples "
-                  "where neither diverged; negative means better than the baseline.", "",
-                  comp.table(metric)]
+        lines += [
+            "",
+            f"## Paired comparison against {first.controller}",
+            "",
+            f"Δ = {metric}(controller) − {metric}({first.controller}) per sample, over samples "
+            "where neither diverged; negative means better than the baseline.",
+            "",
+            comp.table(metric),
+        ]
     if sensitivity is not None:
-        lines += ["", f"## Sensitivity of {sensitivity.objective} ({sensitivity.controller})", "",
-                  f"{len(sensitivity.metric)} samples. Gradient index: mean ∂metric/∂input × "
-                  "σ(input), through the rollout with `jax.grad`; regression index: least-squares "
-                  "slope on all inputs × σ; rank: Spearman ρ. Sorted by |ρ|.", "",
-                  "| input | gradient index | regression index | rank correlation | gradient sign = rank sign |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"## Sensitivity of {sensitivity.objective} ({sensitivity.controller})",
+            "",
+            f"{len(sensitivity.metric)} samples. Gradient index: mean ∂metric/∂input × "
+            "σ(input), through the rollout with `jax.grad`; regression index: least-squares "
+            "slope on all inputs × σ; rank: Spearman ρ. Sorted by |ρ|.",
+            "",
+            "| input | gradient index | regression index | rank correlation | gradient sign = rank sign |",
+            "|---|---|---|---|---|",
+        ]
         rows = sensitivity.table()
-        lines += [f"| {r['input']} | {r['gradient_index']:+.4g}{' (exploded)' if r['gradient_exploded'] else ''} | "
-                  f"{r['regression_index']:+.4g} | {r['rank_correlation']:+.3f} | "
-                  f"{'yes' if r['agree_in_sign'] else 'no'} |" for r in rows]
+        lines += [
+            f"| {r['input']} | {r['gradient_index']:+.4g}{' (exploded)' if r['gradient_exploded'] else ''} | "
+            f"{r['regression_index']:+.4g} | {r['rank_correlation']:+.3f} | "
+            f"{'yes' if r['agree_in_sign'] else 'no'} |"
+            for r in rows
+        ]
         if any(r["gradient_exploded"] for r in rows):
-            lines += ["", "*Exploded*: the pathwise gradient of this controller's closed loop grows "
-                      "without bound over the horizon (switching/chattering dynamics), so it is no "
-                      "estimate of the average effect; trust the regression and rank columns."]
+            lines += [
+                "",
+                "*Exploded*: the pathwise gradient of this controller's closed loop grows "
+                "without bound over the horizon (switching/chattering dynamics), so it is no "
+                "estimate of the average effect; trust the regression and rank columns.",
+            ]
     if worst is not None:
         fmt = lambda v: "diverged" if np.isinf(v) else f"{v:.4g}"  # noqa: E731
-        lines += ["", f"## Worst case of {worst.objective} ({worst.controller})", "",
-                  f"Projected gradient ascent from {worst.starts} starts: {fmt(worst.metric)}; random "
-                  f"search with the same {worst.rollouts} rollouts: {fmt(worst.random_metric)}.", "",
-                  "| input | gradient worst case | random-search worst |", "|---|---|---|"]
-        lines += [f"| {n} | {a:.5g} | {b:.5g} |" for n, a, b in
-                  zip(worst.names, worst.values, worst.random_values)]
+        lines += [
+            "",
+            f"## Worst case of {worst.objective} ({worst.controller})",
+            "",
+            f"Projected gradient ascent from {worst.starts} starts: {fmt(worst.metric)}; random "
+            f"search with the same {worst.rollouts} rollouts: {fmt(worst.random_metric)}.",
+            "",
+            "| input | gradient worst case | random-search worst |",
+            "|---|---|---|",
+        ]
+        lines += [
+            f"| {n} | {a:.5g} | {b:.5g} |"
+            for n, a, b in zip(worst.names, worst.values, worst.random_values)
+        ]
     for heading, f in figs:
         lines += ["", f"## {heading}", "", f"![{heading}]({f})"]
     lines += ["", "## Failures", ""]
@@ -223,19 +283,30 @@ def write_report(results, out, metric: str = "iae", title: str | None = None, sc
         lines.append("No sample failed the criterion.")
     else:
         keys = top or list(inputs)[:3]
-        lines += ["Unsuccessful samples (first 10 per controller), with their most influential "
-                  "inputs; replay one with `js.simulate(sampler(jax.random.fold_in(jax.random.key("
-                  f"{first.seed}), i), scenario))`.", "",
-                  "| controller | sample | diverged at step | " + " | ".join(keys) + " |",
-                  "|---|---|---|" + "---|" * len(keys)]
+        lines += [
+            "Unsuccessful samples (first 10 per controller), with their most influential "
+            "inputs; replay one with `js.simulate(sampler(jax.random.fold_in(jax.random.key("
+            f"{first.seed}), i), scenario))`.",
+            "",
+            "| controller | sample | diverged at step | " + " | ".join(keys) + " |",
+            "|---|---|---|" + "---|" * len(keys),
+        ]
         for mc, i in fail_rows:
             step = int(mc.fail_step[i]) if mc.fail_step[i] >= 0 else "—"
-            lines.append(f"| {mc.controller} | {i} | {step} | "
-                         + " | ".join(f"{inputs[k][i]:.4g}" for k in keys) + " |")
+            lines.append(
+                f"| {mc.controller} | {i} | {step} | "
+                + " | ".join(f"{inputs[k][i]:.4g}" for k in keys)
+                + " |"
+            )
         counts = ", ".join(f"{mc.controller}: {int((~mc.success).sum())}" for mc in results)
         lines += ["", f"Unsuccessful per controller: {counts}."]
-    lines += ["", "## Files", "", f"Per-sample tables: {', '.join(tables)}; inputs: {inputs_file}; "
-              "statistics: summary.json.", ""]
+    lines += [
+        "",
+        "## Files",
+        "",
+        f"Per-sample tables: {', '.join(tables)}; inputs: {inputs_file}; statistics: summary.json.",
+        "",
+    ]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

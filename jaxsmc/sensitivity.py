@@ -47,11 +47,11 @@ def entry_std(e) -> float:
 class SensitivityResult:
     names: tuple
     objective: str
-    values: np.ndarray      # (n, d) sampled inputs
-    metric: np.ndarray      # (n,)
-    gradients: np.ndarray   # (n, d) ∂m/∂v
-    failed: np.ndarray      # (n,) samples that diverged (excluded)
-    std: np.ndarray         # (d,)
+    values: np.ndarray  # (n, d) sampled inputs
+    metric: np.ndarray  # (n,)
+    gradients: np.ndarray  # (n, d) ∂m/∂v
+    failed: np.ndarray  # (n,) samples that diverged (excluded)
+    std: np.ndarray  # (d,)
     controller: str = ""
 
     @property
@@ -62,7 +62,9 @@ class SensitivityResult:
     @property
     def rank_correlation(self) -> np.ndarray:
         ok = ~self.failed
-        return np.array([spearman(self.values[ok, j], self.metric[ok]) for j in range(len(self.names))])
+        return np.array(
+            [spearman(self.values[ok, j], self.metric[ok]) for j in range(len(self.names))]
+        )
 
     @property
     def regression_index(self) -> np.ndarray:
@@ -82,16 +84,31 @@ class SensitivityResult:
         return (g > 100 * np.nan_to_num(reg)) & (g > 10 * spread)
 
     def ranking(self, by: str = "gradient") -> list[str]:
-        key = {"gradient": self.gradient_index, "rank": self.rank_correlation,
-               "regression": self.regression_index}[by]
+        key = {
+            "gradient": self.gradient_index,
+            "rank": self.rank_correlation,
+            "regression": self.regression_index,
+        }[by]
         return [self.names[j] for j in np.argsort(-np.abs(np.nan_to_num(key)))]
 
     def table(self) -> list[dict]:
-        g, r, reg, bad = self.gradient_index, self.rank_correlation, self.regression_index, self.exploded
-        rows = [{"input": n, "gradient_index": float(g[j]), "regression_index": float(reg[j]),
-                 "rank_correlation": float(r[j]), "gradient_exploded": bool(bad[j]),
-                 "agree_in_sign": bool(np.sign(g[j]) == np.sign(r[j]) or abs(r[j]) < 0.05)}
-                for j, n in enumerate(self.names)]
+        g, r, reg, bad = (
+            self.gradient_index,
+            self.rank_correlation,
+            self.regression_index,
+            self.exploded,
+        )
+        rows = [
+            {
+                "input": n,
+                "gradient_index": float(g[j]),
+                "regression_index": float(reg[j]),
+                "rank_correlation": float(r[j]),
+                "gradient_exploded": bool(bad[j]),
+                "agree_in_sign": bool(np.sign(g[j]) == np.sign(r[j]) or abs(r[j]) < 0.05),
+            }
+            for j, n in enumerate(self.names)
+        ]
         return sorted(rows, key=lambda row: -abs(row["rank_correlation"]))
 
 
@@ -110,14 +127,23 @@ def _value_and_grads(sc, dispersion, obj, key, indices, metrics):
     return jax.vmap(one)(indices)
 
 
-def sensitivity(sc, dispersion: Dispersion, n: int = 256, seed: int = 0, metric="iae",
-                metrics=None, chunk_size: int = 64) -> SensitivityResult:
+def sensitivity(
+    sc,
+    dispersion: Dispersion,
+    n: int = 256,
+    seed: int = 0,
+    metric="iae",
+    metrics=None,
+    chunk_size: int = 64,
+) -> SensitivityResult:
     """Gradient and rank-correlation sensitivity of ``metric`` to every entry of ``dispersion``.
 
     The samples are those of ``monte_carlo(sc, n, seed, sampler=dispersion)`` (same keys).
     """
     if not isinstance(dispersion, Dispersion):
-        raise ValueError("sensitivity needs a Dispersion (named inputs), not a plain sampler function")
+        raise ValueError(
+            "sensitivity needs a Dispersion (named inputs), not a plain sampler function"
+        )
     sc.validate()
     obj = objective(metric)
     key = jax.random.key(seed)
@@ -131,5 +157,6 @@ def sensitivity(sc, dispersion: Dispersion, n: int = 256, seed: int = 0, metric=
     g = np.where(dispersion.continuous[None, :], g, 0.0)
     failed = (fail >= 0) | ~np.isfinite(m) | ~np.all(np.isfinite(g), axis=1)
     std = np.array([entry_std(e) for e in dispersion.entries])
-    return SensitivityResult(dispersion.names, describe_objective(metric), v, m, g, failed, std,
-                             sc.controller.name)
+    return SensitivityResult(
+        dispersion.names, describe_objective(metric), v, m, g, failed, std, sc.controller.name
+    )

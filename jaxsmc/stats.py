@@ -8,8 +8,15 @@ import math
 import numpy as np
 
 __all__ = [
-    "wilson_interval", "clopper_pearson_interval", "describe", "bootstrap_percentile", "cvar",
-    "paired_difference", "samples_for_proportion", "samples_for_mean", "normal_quantile",
+    "wilson_interval",
+    "clopper_pearson_interval",
+    "describe",
+    "bootstrap_percentile",
+    "cvar",
+    "paired_difference",
+    "samples_for_proportion",
+    "samples_for_mean",
+    "normal_quantile",
     "spearman",
 ]
 
@@ -20,27 +27,49 @@ def normal_quantile(p: float) -> float:
     """Φ⁻¹(p) by Acklam's rational approximation refined with one Newton step (|err| < 1e-12)."""
     if not 0.0 < p < 1.0:
         raise ValueError(f"probability must be in (0, 1), got {p!r}")
-    a = [-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02, 1.383577518672690e02,
-         -3.066479806614716e01, 2.506628277459239e00]
-    b = [-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02, 6.680131188771972e01,
-         -1.328068155288572e01]
-    c = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00, -2.549732539343734e00,
-         4.374664141464968e00, 2.938163982698783e00]
+    a = [
+        -3.969683028665376e01,
+        2.209460984245205e02,
+        -2.759285104469687e02,
+        1.383577518672690e02,
+        -3.066479806614716e01,
+        2.506628277459239e00,
+    ]
+    b = [
+        -5.447609879822406e01,
+        1.615858368580409e02,
+        -1.556989798598866e02,
+        6.680131188771972e01,
+        -1.328068155288572e01,
+    ]
+    c = [
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e00,
+        -2.549732539343734e00,
+        4.374664141464968e00,
+        2.938163982698783e00,
+    ]
     d = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00, 3.754408661907416e00]
     lo = 0.02425
     if p < lo:
         q = math.sqrt(-2 * math.log(p))
-        x = (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / \
-            ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1)
+        x = (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / (
+            (((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1
+        )
     elif p > 1 - lo:
         q = math.sqrt(-2 * math.log(1 - p))
-        x = -(((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / \
-            ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1)
+        x = -(((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / (
+            (((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1
+        )
     else:
         q = p - 0.5
         r = q * q
-        x = (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q / \
-            (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1)
+        x = (
+            (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5])
+            * q
+            / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1)
+        )
     e = 0.5 * math.erfc(-x / math.sqrt(2)) - p
     return x - e * math.sqrt(2 * math.pi) * math.exp(x * x / 2)
 
@@ -77,8 +106,10 @@ def _betainc(a: float, b: float, x: float) -> float:
     d = 1.0 / (d if abs(d) > tiny else tiny)
     f = d
     for m in range(1, 500):
-        for num in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                    -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
+        for num in (
+            m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+            -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1)),
+        ):
             d = 1.0 + num * d
             d = 1.0 / (d if abs(d) > tiny else tiny)
             c = 1.0 + num / c
@@ -120,8 +151,9 @@ def cvar(values, level: float = 0.95) -> float:
     return float(v[-k:].mean())
 
 
-def bootstrap_percentile(values, q: float, level: float = 0.95, n_boot: int = 2000,
-                         seed: int = 0) -> tuple[float, float, float]:
+def bootstrap_percentile(
+    values, q: float, level: float = 0.95, n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
     """(estimate, low, high): the q-th percentile with a percentile-bootstrap interval."""
     v = np.asarray(values, dtype=np.float64).ravel()
     if v.size == 0:
@@ -129,8 +161,11 @@ def bootstrap_percentile(values, q: float, level: float = 0.95, n_boot: int = 20
     rng = np.random.default_rng(seed)
     boots = np.percentile(v[rng.integers(0, v.size, (n_boot, v.size))], q, axis=1)
     a = 100 * (1 - level) / 2
-    return (float(np.percentile(v, q)), float(np.percentile(boots, a)),
-            float(np.percentile(boots, 100 - a)))
+    return (
+        float(np.percentile(v, q)),
+        float(np.percentile(boots, a)),
+        float(np.percentile(boots, 100 - a)),
+    )
 
 
 def paired_difference(a, b, level: float = 0.95) -> dict:
@@ -144,8 +179,14 @@ def paired_difference(a, b, level: float = 0.95) -> dict:
     se = float(d.std(ddof=1) / math.sqrt(n)) if n > 1 else float("inf")
     z = _z(level)
     frac = float((d < 0).mean())
-    return {"n": n, "mean": mean, "se": se, "ci": [mean - z * se, mean + z * se],
-            "share_a_better": frac, "z": mean / se if se > 0 else float("inf")}
+    return {
+        "n": n,
+        "mean": mean,
+        "se": se,
+        "ci": [mean - z * se, mean + z * se],
+        "share_a_better": frac,
+        "z": mean / se if se > 0 else float("inf"),
+    }
 
 
 def samples_for_proportion(width: float, p: float = 0.5, level: float = 0.95) -> int:
@@ -166,6 +207,7 @@ def samples_for_mean(width: float, std: float, level: float = 0.95) -> int:
 
 def spearman(x, y) -> float:
     """Spearman rank correlation (average ranks for ties)."""
+
     def ranks(v):
         v = np.asarray(v, dtype=np.float64)
         order = np.argsort(v, kind="mergesort")
@@ -186,8 +228,11 @@ def describe(values, level: float = 0.95) -> dict:
     v = np.asarray(values, dtype=np.float64).ravel()
     if v.size == 0:
         return {"count": 0}
-    out = {"count": int(v.size), "mean": float(v.mean()),
-           "std": float(v.std(ddof=1)) if v.size > 1 else 0.0}
+    out = {
+        "count": int(v.size),
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+    }
     for q in PERCENTILES:
         est, lo, hi = bootstrap_percentile(v, q, level, n_boot=500)
         out[f"p{q}"] = est

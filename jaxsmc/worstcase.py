@@ -32,13 +32,13 @@ U_MIN, U_MAX = 1e-4, 1.0 - 1e-4
 class WorstCaseResult:
     names: tuple
     objective: str
-    values: np.ndarray          # (d,) worst inputs found by gradient ascent
+    values: np.ndarray  # (d,) worst inputs found by gradient ascent
     metric: float
-    random_values: np.ndarray   # (d,) worst of random search
+    random_values: np.ndarray  # (d,) worst of random search
     random_metric: float
-    rollouts: int               # per method
-    history: np.ndarray         # (steps + 1,) best metric so far, over all starts (inf: diverged)
-    scenario: object            # the worst case, replayable: js.simulate(result.scenario)
+    rollouts: int  # per method
+    history: np.ndarray  # (steps + 1,) best metric so far, over all starts (inf: diverged)
+    scenario: object  # the worst case, replayable: js.simulate(result.scenario)
     controller: str = ""
     starts: int = 0
 
@@ -71,15 +71,28 @@ def _ascent_step(sc, dispersion, obj, u, opt_state, mask, metrics, opt):
     g = jnp.where(mask, jnp.nan_to_num(g), 0.0)
     upd, opt_state = opt.update(g, opt_state, u)
     # A diverged sample is as bad as it gets: +inf.
-    return jnp.clip(optax.apply_updates(u, upd), U_MIN, U_MAX), opt_state, jnp.where(
-        fail >= 0, jnp.inf, -val)
+    return (
+        jnp.clip(optax.apply_updates(u, upd), U_MIN, U_MAX),
+        opt_state,
+        jnp.where(fail >= 0, jnp.inf, -val),
+    )
 
 
-def worst_case(sc, dispersion: Dispersion, metric="iae", n_starts: int = 16, steps: int = 25,
-               learning_rate: float = 0.05, seed: int = 0, metrics=None) -> WorstCaseResult:
+def worst_case(
+    sc,
+    dispersion: Dispersion,
+    metric="iae",
+    n_starts: int = 16,
+    steps: int = 25,
+    learning_rate: float = 0.05,
+    seed: int = 0,
+    metrics=None,
+) -> WorstCaseResult:
     """The sample of ``dispersion`` that maximises ``metric`` (see the module docstring)."""
     if not isinstance(dispersion, Dispersion):
-        raise ValueError("worst_case needs a Dispersion (named inputs), not a plain sampler function")
+        raise ValueError(
+            "worst_case needs a Dispersion (named inputs), not a plain sampler function"
+        )
     for name, v in (("n_starts", n_starts), ("steps", steps)):
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -117,9 +130,15 @@ def worst_case(sc, dispersion: Dispersion, metric="iae", n_starts: int = 16, ste
     jr = int(np.argmax(r))
     values = np.asarray(dispersion.values(jnp.asarray(best_u)))
     return WorstCaseResult(
-        names=dispersion.names, objective=describe_objective(metric), values=values,
-        metric=best_val, random_values=np.asarray(dispersion.values(u_rand[jr])),
-        random_metric=float(r[jr]), rollouts=n_roll, history=np.asarray(history),
-        scenario=dispersion.apply(sc, jnp.asarray(values)), controller=sc.controller.name,
+        names=dispersion.names,
+        objective=describe_objective(metric),
+        values=values,
+        metric=best_val,
+        random_values=np.asarray(dispersion.values(u_rand[jr])),
+        random_metric=float(r[jr]),
+        rollouts=n_roll,
+        history=np.asarray(history),
+        scenario=dispersion.apply(sc, jnp.asarray(values)),
+        controller=sc.controller.name,
         starts=starts,
     )

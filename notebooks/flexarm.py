@@ -53,7 +53,9 @@ axes[1].set_xlabel("time [s]")
 rows = {}
 for name, _ in sc.controllers:
     t = js.simulate(sc.replace(controller=name), log_every=10)
-    rows[name] = {k: float(np.sum(t.metrics[k])) for k in ("iae", "ise", "itse", "itae", "mse", "mae")}
+    rows[name] = {
+        k: float(np.sum(t.metrics[k])) for k in ("iae", "ise", "itse", "itae", "mse", "mae")
+    }
 for name, ind in rows.items():
     print(f"{name:7s} " + "  ".join(f"{k}={v:.4g}" for k, v in ind.items()))
 

@@ -65,7 +65,11 @@ cmp = js.compare(sc, n=N_SAMPLES, seed=0, progress=False)
 fig, ax = plt.subplots(figsize=(7, 3.5))
 for name, mc in cmp.results.items():
     peak = np.sort(np.rad2deg(mc.metrics["peak"].max(axis=1)[~mc.failed]))
-    ax.plot(peak, np.arange(1, peak.size + 1) / peak.size, label=f"{name} (success {mc.success.mean():.2f})")
+    ax.plot(
+        peak,
+        np.arange(1, peak.size + 1) / peak.size,
+        label=f"{name} (success {mc.success.mean():.2f})",
+    )
 ax.set_xscale("log")
 ax.set_xlabel("peak |attitude error|, worst axis [deg]")
 ax.set_ylabel("empirical CDF")

@@ -13,7 +13,9 @@ import numpy as np
 
 def parse_args(description: str, default_out: str, extra=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=description)
-    p.add_argument("--smoke", action="store_true", help="tiny sizes, runs in seconds (used by tests)")
+    p.add_argument(
+        "--smoke", action="store_true", help="tiny sizes, runs in seconds (used by tests)"
+    )
     p.add_argument("--out", default=default_out, help=f"output folder (default {default_out})")
     if extra is not None:
         extra(p)
@@ -34,8 +36,7 @@ def jsonable(obj):
 
 
 def write_json(path: Path, data: dict) -> Path:
-    data = {"generated": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": platform.platform(),
-            **data}
+    data = {"generated": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": platform.platform(), **data}
     path.write_text(json.dumps(jsonable(data), indent=2))
     return path
 

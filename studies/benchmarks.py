@@ -23,20 +23,34 @@ from _common import md_table, parse_args, write_json  # noqa: E402
 
 from jaxsmc.bench import harness  # noqa: E402
 
-IMPL_LABELS = {"jaxsmc": "jaxsmc (batch_rollout)", "jaxsmc_chunked": "jaxsmc, chunks of 1024",
-               "numpy_loop": "per-sample NumPy loop", "numpy_vectorized": "NumPy vectorised",
-               "numba": "Numba prange"}
+IMPL_LABELS = {
+    "jaxsmc": "jaxsmc (batch_rollout)",
+    "jaxsmc_chunked": "jaxsmc, chunks of 1024",
+    "numpy_loop": "per-sample NumPy loop",
+    "numpy_vectorized": "NumPy vectorised",
+    "numba": "Numba prange",
+}
 
 
 def _plans(args):
     if args.smoke:
         p = harness.plan(quick=True)
         return dataclasses.replace(
-            p, ns={"lv": (64,)}, sample_steps=2e4, min_steps=100, max_steps=200, repeats=1,
-            float64_n={}, chunk=32, chunk_from=64,
-            ref_sizes={"numpy_loop": (1, 0.01, "float64"), "numpy_vectorized": (64, 0.01,
-                                                                               "float32"),
-                       "numba": (64, 0.02, "float64")})
+            p,
+            ns={"lv": (64,)},
+            sample_steps=2e4,
+            min_steps=100,
+            max_steps=200,
+            repeats=1,
+            float64_n={},
+            chunk=32,
+            chunk_from=64,
+            ref_sizes={
+                "numpy_loop": (1, 0.01, "float64"),
+                "numpy_vectorized": (64, 0.01, "float32"),
+                "numba": (64, 0.02, "float64"),
+            },
+        )
     return harness.plan(gpu=args.gpu)
 
 
@@ -52,16 +66,23 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
         for impl in ("jaxsmc", "jaxsmc_chunked"):
             pts = sorted((int(n), v) for n, v in r["throughput"].get(impl, {}).items())
             if pts:
-                ax.plot(*zip(*pts, strict=True), "o-" if impl == "jaxsmc" else "s--",
-                        label=IMPL_LABELS[impl])
+                ax.plot(
+                    *zip(*pts, strict=True),
+                    "o-" if impl == "jaxsmc" else "s--",
+                    label=IMPL_LABELS[impl],
+                )
         for impl, marker in (("numpy_loop", "v"), ("numpy_vectorized", "^"), ("numba", "D")):
             pts = sorted((int(n), v) for n, v in r.get("throughput_by_n", {}).get(impl, {}).items())
             if not pts:
                 continue
             if impl == "numpy_loop":  # timed on a few samples; its cost is linear in N
                 pts = [(pts[0][0], pts[0][1]), (harness.REF_N, pts[0][1])]
-            ax.plot(*zip(*pts, strict=True), marker + ":", label=IMPL_LABELS[impl] + (
-                " (a few samples, flat in N)" if impl == "numpy_loop" else ""))
+            ax.plot(
+                *zip(*pts, strict=True),
+                marker + ":",
+                label=IMPL_LABELS[impl]
+                + (" (a few samples, flat in N)" if impl == "numpy_loop" else ""),
+            )
         ax.set_xscale("log", base=2)
         ax.set_yscale("log")
         ax.set_xlabel("samples N")
@@ -78,8 +99,9 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
     for loop, r in res["loops"].items():
         pts = sorted((int(n), v) for n, v in r["peak_rss_mb"].items())
         a1.plot(*zip(*pts, strict=True), "o-", label=f"{loop} peak RSS")
-        temp = sorted((int(n), v["xla_temp_mb"] + v["xla_args_out_mb"])
-                      for n, v in r["jaxsmc"].items())
+        temp = sorted(
+            (int(n), v["xla_temp_mb"] + v["xla_args_out_mb"]) for n, v in r["jaxsmc"].items()
+        )
         a1.plot(*zip(*temp, strict=True), "x--", label=f"{loop} XLA buffers")
     a1.set_xscale("log", base=2)
     a1.set_yscale("log")
@@ -116,45 +138,92 @@ def _targets(res: dict, sweeps: dict) -> list[list]:
         ratios = lv["ratios"]
         for impl, goal in (("numpy_loop", 3000), ("numpy_vectorized", 3), ("numba", 1.5)):
             if impl in ratios:
-                rows.append([f"lv: jaxsmc@8192 / {impl}", f">= {goal}", f"{ratios[impl]:.3g}",
-                             "yes" if ratios[impl] >= goal else "no"])
+                rows.append(
+                    [
+                        f"lv: jaxsmc@8192 / {impl}",
+                        f">= {goal}",
+                        f"{ratios[impl]:.3g}",
+                        "yes" if ratios[impl] >= goal else "no",
+                    ]
+                )
         if lv.get("roofline_fraction") is not None:
             f = lv["roofline_fraction"]
-            rows.append(["lv: fraction of matmul FLOP/s", ">= 15 %", f"{100 * f:.1f} %",
-                         "yes" if f >= 0.15 else "no"])
+            rows.append(
+                [
+                    "lv: fraction of matmul FLOP/s",
+                    ">= 15 %",
+                    f"{100 * f:.1f} %",
+                    "yes" if f >= 0.15 else "no",
+                ]
+            )
         thr = lv["throughput"]["jaxsmc"]
         if "65536" in thr and "8192" in thr:
             ok = thr["65536"] >= thr["8192"]
-            rows.append(["lv: throughput at 65536 >= at 8192", "ratio >= 1",
-                         f"{thr['65536'] / thr['8192']:.2f}", "yes" if ok else "no"])
+            rows.append(
+                [
+                    "lv: throughput at 65536 >= at 8192",
+                    "ratio >= 1",
+                    f"{thr['65536'] / thr['8192']:.2f}",
+                    "yes" if ok else "no",
+                ]
+            )
     comp = [v for r in res["loops"].values() for v in r["compile_s"].values()]
     comp += [h["compile_s"] for h in sweeps.get("horizon", [])]
     if comp:
-        rows.append(["compile time (all N, horizons)", "<= 10 s",
-                     f"{min(comp):.1f}-{max(comp):.1f} s", "yes" if max(comp) <= 10 else "no"])
+        rows.append(
+            [
+                "compile time (all N, horizons)",
+                "<= 10 s",
+                f"{min(comp):.1f}-{max(comp):.1f} s",
+                "yes" if max(comp) <= 10 else "no",
+            ]
+        )
     hz = sweeps.get("horizon", [])
     if hz:
         last = hz[-1]
-        rows.append([f"peak RSS, {last['t_final']:g} s, N={last['n']}", "< 2048 MB",
-                     f"{last['peak_rss_mb']:.0f} MB", "yes" if last["peak_rss_mb"] < 2048
-                     else "no"])
+        rows.append(
+            [
+                f"peak RSS, {last['t_final']:g} s, N={last['n']}",
+                "< 2048 MB",
+                f"{last['peak_rss_mb']:.0f} MB",
+                "yes" if last["peak_rss_mb"] < 2048 else "no",
+            ]
+        )
         spread = max(h["peak_rss_mb"] for h in hz) / min(h["peak_rss_mb"] for h in hz)
-        rows.append(["peak RSS flat in horizon", "max/min ≈ 1", f"{spread:.2f}",
-                     "yes" if spread < 1.1 else "no"])
+        rows.append(
+            [
+                "peak RSS flat in horizon",
+                "max/min ≈ 1",
+                f"{spread:.2f}",
+                "yes" if spread < 1.1 else "no",
+            ]
+        )
     return rows
 
 
 def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
     m = res["machine"]
-    out = ["# Benchmarks", "",
-           f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gb']:.0f} GB; jax {m['jax']}, "
-           f"numpy {m['numpy']}, numba {m['numba']}; devices {', '.join(m['devices'])}; load "
-           f"average {m['load_average'][0]:.1f} at the start, "
-           f"{m.get('load_average_end', [float('nan')])[0]:.1f} at the end.", ""]
+    out = [
+        "# Benchmarks",
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gb']:.0f} GB; jax {m['jax']}, "
+        f"numpy {m['numpy']}, numba {m['numba']}; devices {', '.join(m['devices'])}; load "
+        f"average {m['load_average'][0]:.1f} at the start, "
+        f"{m.get('load_average_end', [float('nan')])[0]:.1f} at the end.",
+        "",
+    ]
     for loop, r in res["loops"].items():
         out += [f"## {loop}: {r['description']}", ""]
-        rows = [[n, f"{v:.3g}", f"{r['compile_s'][n]:.1f}", f"{r['peak_rss_mb'][n]:.0f}",
-                 r["jaxsmc"][n]["n_steps"]] for n, v in r["throughput"]["jaxsmc"].items()]
+        rows = [
+            [
+                n,
+                f"{v:.3g}",
+                f"{r['compile_s'][n]:.1f}",
+                f"{r['peak_rss_mb'][n]:.0f}",
+                r["jaxsmc"][n]["n_steps"],
+            ]
+            for n, v in r["throughput"]["jaxsmc"].items()
+        ]
         out += [md_table(["N", "sample-steps/s", "compile s", "peak RSS MB", "steps"], rows), ""]
         rows = []
         for n, v in r["throughput"].get("jaxsmc_chunked", {}).items():
@@ -163,51 +232,125 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
             if impl in r["throughput"]:
                 t = r["references"]["timing"][impl]
                 ratio = r["ratios"].get(impl)
-                rows.append([IMPL_LABELS[impl], t["n"], f"{r['throughput'][impl]:.3g}",
-                             "-" if ratio is None else f"{ratio:.3g}"])
+                rows.append(
+                    [
+                        IMPL_LABELS[impl],
+                        t["n"],
+                        f"{r['throughput'][impl]:.3g}",
+                        "-" if ratio is None else f"{ratio:.3g}",
+                    ]
+                )
         out += [md_table(["implementation", "N", "sample-steps/s", "jaxsmc@8192 ×"], rows), ""]
         checks = r.get("references", {}).get("check", {})
-        crow = [[k, f"{v['max_rel']:.1e}", f"{v['rtol']:.0e}", v["samples"], v["horizon_s"],
-                 "ok" if v["ok"] else "FAILED"] for k, v in checks.items() if "max_rel" in v]
+        crow = [
+            [
+                k,
+                f"{v['max_rel']:.1e}",
+                f"{v['rtol']:.0e}",
+                v["samples"],
+                v["horizon_s"],
+                "ok" if v["ok"] else "FAILED",
+            ]
+            for k, v in checks.items()
+            if "max_rel" in v
+        ]
         if crow:
-            out += ["Agreement with jaxsmc (float64, same samples):", "",
-                    md_table(["reference", "max rel. deviation", "tolerance", "samples",
-                              "horizon s", "check"], crow), ""]
+            out += [
+                "Agreement with jaxsmc (float64, same samples):",
+                "",
+                md_table(
+                    [
+                        "reference",
+                        "max rel. deviation",
+                        "tolerance",
+                        "samples",
+                        "horizon s",
+                        "check",
+                    ],
+                    crow,
+                ),
+                "",
+            ]
         head = r["jaxsmc"].get(str(harness.REF_N), {})
         if "cost" in head:
-            out += [f"Cost per sample-step (XLA): {head['cost']['flops']:.0f} flops, "
-                    f"{head['cost']['transcendentals']:.0f} transcendentals, "
-                    f"{head['cost']['bytes_accessed']:.0f} bytes; float32 matmul "
-                    f"{head['matmul']['flops_per_s'] / 1e9:.0f} GFLOP/s; roofline fraction "
-                    f"{100 * r['roofline_fraction']:.1f} %.", ""]
+            out += [
+                f"Cost per sample-step (XLA): {head['cost']['flops']:.0f} flops, "
+                f"{head['cost']['transcendentals']:.0f} transcendentals, "
+                f"{head['cost']['bytes_accessed']:.0f} bytes; float32 matmul "
+                f"{head['matmul']['flops_per_s'] / 1e9:.0f} GFLOP/s; roofline fraction "
+                f"{100 * r['roofline_fraction']:.1f} %.",
+                "",
+            ]
         if "jaxsmc_float64" in r:
             f64 = r["jaxsmc_float64"]
             f32 = r["throughput"]["jaxsmc"].get(str(f64["n"]))
             rel = f" ({f64['throughput'] / f32:.2f}× float32)" if f32 else ""
             out += [f"float64 at N={f64['n']}: {f64['throughput']:.3g} sample-steps/s{rel}.", ""]
     if sweeps.get("horizon"):
-        rows = [[f"{h['t_final']:g}", h["n"], f"{h['compile_s']:.1f}", f"{h['peak_rss_mb']:.0f}",
-                 f"{h['xla_temp_mb']:.1f}"] for h in sweeps["horizon"]]
-        out += ["## Memory and compile time against the horizon (lv)", "",
-                md_table(["horizon s", "N", "compile s", "peak RSS MB", "XLA temp MB"], rows), ""]
+        rows = [
+            [
+                f"{h['t_final']:g}",
+                h["n"],
+                f"{h['compile_s']:.1f}",
+                f"{h['peak_rss_mb']:.0f}",
+                f"{h['xla_temp_mb']:.1f}",
+            ]
+            for h in sweeps["horizon"]
+        ]
+        out += [
+            "## Memory and compile time against the horizon (lv)",
+            "",
+            md_table(["horizon s", "N", "compile s", "peak RSS MB", "XLA temp MB"], rows),
+            "",
+        ]
     if sweeps.get("rules"):
-        rows = [[h["rules"], f"{h['throughput']:.3g}", f"{h['compile_s']:.1f}",
-                 f"{h['cost']['flops']:.0f}", f"{h['cost']['transcendentals']:.0f}"]
-                for h in sweeps["rules"]]
-        out += ["## Fuzzy rule count (lv, adaptive-sta)", "",
-                md_table(["rules m", "sample-steps/s", "compile s", "flops/step",
-                          "transcendentals/step"], rows), ""]
+        rows = [
+            [
+                h["rules"],
+                f"{h['throughput']:.3g}",
+                f"{h['compile_s']:.1f}",
+                f"{h['cost']['flops']:.0f}",
+                f"{h['cost']['transcendentals']:.0f}",
+            ]
+            for h in sweeps["rules"]
+        ]
+        out += [
+            "## Fuzzy rule count (lv, adaptive-sta)",
+            "",
+            md_table(
+                ["rules m", "sample-steps/s", "compile s", "flops/step", "transcendentals/step"],
+                rows,
+            ),
+            "",
+        ]
     if sweeps.get("flags"):
-        rows = [[d["loop"], d["config"], d["devices"], f"{d['throughput']:.3g}"]
-                for d in sweeps["flags"]]
-        out += [f"## XLA settings (N = {harness.REF_N})", "",
-                md_table(["loop", "XLA flags", "devices used", "sample-steps/s"], rows), ""]
+        rows = [
+            [d["loop"], d["config"], d["devices"], f"{d['throughput']:.3g}"]
+            for d in sweeps["flags"]
+        ]
+        out += [
+            f"## XLA settings (N = {harness.REF_N})",
+            "",
+            md_table(["loop", "XLA flags", "devices used", "sample-steps/s"], rows),
+            "",
+        ]
     for loop, rows in sweeps.get("divergence", {}).items():
-        out += [f"## Float64 drift with the horizon ({loop})", "",
-                md_table(["horizon s", "Numba vs jaxsmc", "jaxsmc, x0·(1+1e-15)"],
-                         [[d["horizon_s"], f"{d['numba_vs_jaxsmc']:.1e}"
-                           if d["numba_vs_jaxsmc"] is not None else "-",
-                           f"{d['x0_bump_1e-15']:.1e}"] for d in rows]), ""]
+        out += [
+            f"## Float64 drift with the horizon ({loop})",
+            "",
+            md_table(
+                ["horizon s", "Numba vs jaxsmc", "jaxsmc, x0·(1+1e-15)"],
+                [
+                    [
+                        d["horizon_s"],
+                        f"{d['numba_vs_jaxsmc']:.1e}" if d["numba_vs_jaxsmc"] is not None else "-",
+                        f"{d['x0_bump_1e-15']:.1e}",
+                    ]
+                    for d in rows
+                ],
+            ),
+            "",
+        ]
     targets = _targets(res, sweeps)
     if targets:
         out += ["## Targets", "", md_table(["target", "goal", "measured", "holds"], targets), ""]
@@ -219,38 +362,49 @@ def _flags_sweep(p) -> list[dict]:
     """jaxsmc at N = 8192 under XLA's defaults (one host device), with one device per core, and
     with the plan's flags (one device per core, YNNPACK fusions off)."""
     steps = harness._steps_for(p, harness.REF_N)
-    configs = (("XLA defaults, 1 device", ""),
-               (f"{p.devices} devices", f"--xla_force_host_platform_device_count={p.devices}"),
-               (f"{p.devices} devices, YNNPACK fusions off", harness.cpu_xla_flags(p.devices)))
+    configs = (
+        ("XLA defaults, 1 device", ""),
+        (f"{p.devices} devices", f"--xla_force_host_platform_device_count={p.devices}"),
+        (f"{p.devices} devices, YNNPACK fusions off", harness.cpu_xla_flags(p.devices)),
+    )
     rows = []
     for loop in ("lv", "flexarm"):
         for label, flags in configs:
             print(f"[bench] {loop}: jaxsmc N={harness.REF_N}, {label}")
-            r = harness._spawn("jaxsmc", {"loop": loop, "n": harness.REF_N,
-                                          "t_final": steps * 1e-3, "repeats": p.repeats},
-                               p.devices, xla_flags=flags)
+            r = harness._spawn(
+                "jaxsmc",
+                {"loop": loop, "n": harness.REF_N, "t_final": steps * 1e-3, "repeats": p.repeats},
+                p.devices,
+                xla_flags=flags,
+            )
             rows.append({"loop": loop, "config": label, **r})
     return rows
 
 
 def main() -> int:
-    args = parse_args(__doc__.splitlines()[0], "runs/benchmarks",
-                      lambda p: p.add_argument("--gpu", action="store_true",
-                                               help="size jaxsmc for 1e6 samples on a GPU"))
+    args = parse_args(
+        __doc__.splitlines()[0],
+        "runs/benchmarks",
+        lambda p: p.add_argument(
+            "--gpu", action="store_true", help="size jaxsmc for 1e6 samples on a GPU"
+        ),
+    )
     p = _plans(args)
     res = harness.run(p, loops=("lv",) if args.smoke else ("lv", "flexarm"))
     sweeps: dict = {}
     if args.smoke:
-        sweeps["horizon"] = harness.horizon_sweep("lv", 64, (0.1,), devices=p.devices,
-                                                  max_wait_s=5.0)
+        sweeps["horizon"] = harness.horizon_sweep(
+            "lv", 64, (0.1,), devices=p.devices, max_wait_s=5.0
+        )
     else:
         n_mem = 1 << 20 if args.gpu else 65536
-        sweeps["horizon"] = harness.horizon_sweep("lv", n_mem, (1.0, 10.0, 60.0),
-                                                  devices=p.devices)
-        sweeps["rules"] = harness.rules_sweep(harness.REF_N, (9, 25, 49, 100), t_final=0.3,
-                                              devices=p.devices)
-        sweeps["divergence"] = {loop: harness.divergence(harness.LOOPS[loop])
-                                for loop in ("lv", "flexarm")}
+        sweeps["horizon"] = harness.horizon_sweep("lv", n_mem, (1.0, 10.0, 60.0), devices=p.devices)
+        sweeps["rules"] = harness.rules_sweep(
+            harness.REF_N, (9, 25, 49, 100), t_final=0.3, devices=p.devices
+        )
+        sweeps["divergence"] = {
+            loop: harness.divergence(harness.LOOPS[loop]) for loop in ("lv", "flexarm")
+        }
         if not args.gpu:
             sweeps["flags"] = _flags_sweep(p)
     res["sweeps"] = sweeps
@@ -258,8 +412,12 @@ def main() -> int:
     write_json(args.out / "results.json", res)
     (args.out / "report.md").write_text(_report(res, sweeps, figures))
     print(f"report: {args.out / 'report.md'}")
-    checks = [c for r in res["loops"].values()
-              for c in r.get("references", {}).get("check", {}).values() if "ok" in c]
+    checks = [
+        c
+        for r in res["loops"].values()
+        for c in r.get("references", {}).get("check", {}).values()
+        if "ok" in c
+    ]
     return 0 if all(c["ok"] for c in checks) else 1
 
 

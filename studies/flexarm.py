@@ -23,8 +23,10 @@ TASKS = ("regulation", "tracking")
 CONTROLLERS = ("smc", "sosmc", "asmc", "mpc", "asosmc")
 COLORS = {c: f"C{k}" for k, c in enumerate(CONTROLLERS)}
 INDICES = ("iae", "ise", "itse", "itae", "mse", "mae")
-PAPER = ("ASOSMC best on every index in both tasks; improvement of ASOSMC over the others from "
-         "31.4127 % (over ASMC) to 99.8490 % (over SMC). The paper prints no index table.")
+PAPER = (
+    "ASOSMC best on every index in both tasks; improvement of ASOSMC over the others from "
+    "31.4127 % (over ASMC) to 99.8490 % (over SMC). The paper prints no index table."
+)
 
 
 NOTES = """\
@@ -57,15 +59,22 @@ def indices_of(tr) -> dict:
 
 def improvement(ind: dict) -> dict:
     best = ind["asosmc"]
-    return {c: {k: 100.0 * (ind[c][k] - best[k]) / ind[c][k] for k in INDICES}
-            for c in CONTROLLERS if c != "asosmc"}
+    return {
+        c: {k: 100.0 * (ind[c][k] - best[k]) / ind[c][k] for k in INDICES}
+        for c in CONTROLLERS
+        if c != "asosmc"
+    }
 
 
 def figures(task: str, trs: dict, out: Path) -> list[str]:
     sc = next(iter(trs.values())).scenario
     names = sc.plant.state_names
-    panels = [("theta11", "link-1 drive angle θ11 [rad]", 0), ("theta21", "link-2 drive angle θ21 [rad]", 2),
-              ("theta12", "link-1 deflection θ12 [rad]", None), ("theta22", "link-2 deflection θ22 [rad]", None)]
+    panels = [
+        ("theta11", "link-1 drive angle θ11 [rad]", 0),
+        ("theta21", "link-2 drive angle θ21 [rad]", 2),
+        ("theta12", "link-1 deflection θ12 [rad]", None),
+        ("theta22", "link-2 deflection θ22 [rad]", None),
+    ]
     files = []
     fig, axes = new_figure(2, 2, width=11, row_height=2.6)
     for j, (state, label, ref_col) in enumerate(panels):
@@ -122,26 +131,58 @@ def main():
         indices[task] = {c: indices_of(tr) for c, tr in trs.items()}
         improvements[task] = improvement(indices[task])
         figs[task] = figures(task, trs, args.out)
-    ranking = {task: {k: min(CONTROLLERS, key=lambda c: indices[task][c][k]) for k in INDICES}
-               for task in TASKS}
-    write_json(args.out / "results.json", {
-        "smoke": args.smoke, "indices": indices, "improvement_pct": improvements,
-        "best_controller": ranking, "paper_claim": PAPER})
-    lines = [f"# Paper D: two-link flexible arm{' (smoke run)' if args.smoke else ''}", "",
-             f"Paper's claim: {PAPER}", ""]
+    ranking = {
+        task: {k: min(CONTROLLERS, key=lambda c: indices[task][c][k]) for k in INDICES}
+        for task in TASKS
+    }
+    write_json(
+        args.out / "results.json",
+        {
+            "smoke": args.smoke,
+            "indices": indices,
+            "improvement_pct": improvements,
+            "best_controller": ranking,
+            "paper_claim": PAPER,
+        },
+    )
+    lines = [
+        f"# Paper D: two-link flexible arm{' (smoke run)' if args.smoke else ''}",
+        "",
+        f"Paper's claim: {PAPER}",
+        "",
+    ]
     for task in TASKS:
-        lines += [f"## {task.capitalize()}", "", "Indices (each summed over the four error components: "
-                  "both drive-angle errors and both link deflections):", ""]
-        lines.append(md_table(["controller", *INDICES],
-                              [[c, *[indices[task][c][k] for k in INDICES]] for c in CONTROLLERS]))
-        lines += ["", "Improvement of ASOSMC over each controller [%] (positive: ASOSMC better):", ""]
-        lines.append(md_table(["over", *INDICES],
-                              [[c, *[improvements[task][c][k] for k in INDICES]]
-                               for c in improvements[task]]))
+        lines += [
+            f"## {task.capitalize()}",
+            "",
+            "Indices (each summed over the four error components: "
+            "both drive-angle errors and both link deflections):",
+            "",
+        ]
+        lines.append(
+            md_table(
+                ["controller", *INDICES],
+                [[c, *[indices[task][c][k] for k in INDICES]] for c in CONTROLLERS],
+            )
+        )
+        lines += [
+            "",
+            "Improvement of ASOSMC over each controller [%] (positive: ASOSMC better):",
+            "",
+        ]
+        lines.append(
+            md_table(
+                ["over", *INDICES],
+                [[c, *[improvements[task][c][k] for k in INDICES]] for c in improvements[task]],
+            )
+        )
         best = ranking[task]
-        verdict = ("ASOSMC is best on every index" if all(v == "asosmc" for v in best.values())
-                   else "ASOSMC is NOT best on every index: best per index = "
-                   + ", ".join(f"{k}: {v}" for k, v in best.items()))
+        verdict = (
+            "ASOSMC is best on every index"
+            if all(v == "asosmc" for v in best.values())
+            else "ASOSMC is NOT best on every index: best per index = "
+            + ", ".join(f"{k}: {v}" for k, v in best.items())
+        )
         lines += ["", f"Measured: {verdict}.", ""]
         lines += [f"![{f}]({f})" for f in figs[task]] + [""]
     lines += ["## Why the paper's ranking is or is not reproduced", "", NOTES, ""]

@@ -51,8 +51,12 @@ NOTES = """\
 
 
 def metrics_for(onsets):
-    return (IntegralErrors(), PeakError(windows=tuple((t, t + WINDOW) for t in onsets)),
-            ControlEffort(), Chattering(cutoff=10.0))
+    return (
+        IntegralErrors(),
+        PeakError(windows=tuple((t, t + WINDOW) for t in onsets)),
+        ControlEffort(),
+        Chattering(cutoff=10.0),
+    )
 
 
 def run(name, controller, smoke):
@@ -67,8 +71,10 @@ def run(name, controller, smoke):
 
 
 def chattering_of(tr):
-    return {"tv_rate_rad_per_s": float(np.sum(tr.metrics["tv_rate"])),
-            "hf_share": float(np.mean(tr.metrics["hf_share"]))}
+    return {
+        "tv_rate_rad_per_s": float(np.sum(tr.metrics["tv_rate"])),
+        "hf_share": float(np.mean(tr.metrics["hf_share"])),
+    }
 
 
 def figures(name, trs, onsets, out):
@@ -108,7 +114,9 @@ def figures(name, trs, onsets, out):
     axes[0, 0].legend(fontsize=6, ncol=4)
     for a in axes[-1]:
         a.set_xlabel("time [s]")
-    fig.suptitle(f"{name}: the eight engine deflections (boosters solid, cores dashed; faults included)")
+    fig.suptitle(
+        f"{name}: the eight engine deflections (boosters solid, cores dashed; faults included)"
+    )
     files.append(save(fig, out / f"{name}_engines.png").name)
 
     fig, axes = new_figure(3, 1, width=10, row_height=2.2)
@@ -135,8 +143,9 @@ def chattering_figure(chat, out):
         x = np.arange(len(names)) + (k - 1.5) * w
         axes[0, 0].bar(x, [chat[n][c]["tv_rate_rad_per_s"] for n in names], w, label=c)
         axes[0, 1].bar(x, [chat[n][c]["hf_share"] for n in names], w, label=c)
-    for ax, lab in zip(axes[0], ("total variation of δ per second [rad/s]",
-                                 "share of control energy above 10 Hz")):
+    for ax, lab in zip(
+        axes[0], ("total variation of δ per second [rad/s]", "share of control energy above 10 Hz")
+    ):
         ax.set_xticks(range(len(names)), names, fontsize=8)
         ax.set_ylabel(lab)
         ax.set_yscale("log")
@@ -161,8 +170,9 @@ def main():
                 d["max"] = float(windows[:, j].max())
                 per_axis[ax_name] = d
             peak_rad.setdefault(name, {})[c] = per_axis
-            peak_deg.setdefault(name, {})[c] = {a: {k: float(np.rad2deg(v)) for k, v in d.items()}
-                                                for a, d in per_axis.items()}
+            peak_deg.setdefault(name, {})[c] = {
+                a: {k: float(np.rad2deg(v)) for k, v in d.items()} for a, d in per_axis.items()
+            }
             iae.setdefault(name, {})[c] = dict(zip(AXES, map(float, tr.metrics["iae"])))
             chat.setdefault(name, {})[c] = chattering_of(tr)
             if tr.failed:
@@ -174,36 +184,90 @@ def main():
         worst = {c: max(peak_rad[name][c][a]["max"] for a in AXES) for c in CONTROLLERS}
         best_peak = min(worst, key=worst.get)
         best_chat = min(CONTROLLERS, key=lambda c: chat[name][c]["tv_rate_rad_per_s"])
-        verdict[name] = {"lowest_peak_error": best_peak, "least_chattering": best_chat,
-                         "adaptive_sta_beats_all_on_peak": best_peak == "adaptive-sta",
-                         "adaptive_sta_beats_all_on_chattering": best_chat == "adaptive-sta"}
-    write_json(args.out / "results.json", {
-        "smoke": args.smoke, "window_s": WINDOW, "peak_error_deg": peak_deg,
-        "peak_error_rad": peak_rad, "iae": iae, "chattering": chat, "verdict": verdict,
-        "paper_claim": {k: f"tracking errors below {v} (unit not stated) at each fault"
-                        for k, v in CLAIM.items()}})
-    lines = [f"# Paper A: launch vehicle with actuator faults{' (smoke run)' if args.smoke else ''}",
-             "", f"Peak |error| within {WINDOW:g} s after each fault onset, per axis (max over the "
-             "windows). The paper claims errors below 0.004 (§3.1) and 0.003 (§3.2) without a unit; "
-             "both readings are shown.", ""]
+        verdict[name] = {
+            "lowest_peak_error": best_peak,
+            "least_chattering": best_chat,
+            "adaptive_sta_beats_all_on_peak": best_peak == "adaptive-sta",
+            "adaptive_sta_beats_all_on_chattering": best_chat == "adaptive-sta",
+        }
+    write_json(
+        args.out / "results.json",
+        {
+            "smoke": args.smoke,
+            "window_s": WINDOW,
+            "peak_error_deg": peak_deg,
+            "peak_error_rad": peak_rad,
+            "iae": iae,
+            "chattering": chat,
+            "verdict": verdict,
+            "paper_claim": {
+                k: f"tracking errors below {v} (unit not stated) at each fault"
+                for k, v in CLAIM.items()
+            },
+        },
+    )
+    lines = [
+        f"# Paper A: launch vehicle with actuator faults{' (smoke run)' if args.smoke else ''}",
+        "",
+        f"Peak |error| within {WINDOW:g} s after each fault onset, per axis (max over the "
+        "windows). The paper claims errors below 0.004 (§3.1) and 0.003 (§3.2) without a unit; "
+        "both readings are shown.",
+        "",
+    ]
     for name in SCENARIOS:
         claim = CLAIM[name]
         rows = []
         for c in CONTROLLERS:
             d, r = peak_deg[name][c], peak_rad[name][c]
-            rows.append([c, *[d[a]["max"] for a in AXES], *[r[a]["max"] for a in AXES],
-                         "yes" if max(r[a]["max"] for a in AXES) < claim else "no",
-                         "yes" if max(d[a]["max"] for a in AXES) < claim else "no",
-                         chat[name][c]["tv_rate_rad_per_s"], chat[name][c]["hf_share"]])
-        lines += [f"## {name}", "", md_table(
-            ["controller", "roll [deg]", "yaw [deg]", "pitch [deg]", "roll [rad]", "yaw [rad]",
-             "pitch [rad]", f"< {claim} rad", f"< {claim} deg", "TV [rad/s]", "HF share"], rows), ""]
+            rows.append(
+                [
+                    c,
+                    *[d[a]["max"] for a in AXES],
+                    *[r[a]["max"] for a in AXES],
+                    "yes" if max(r[a]["max"] for a in AXES) < claim else "no",
+                    "yes" if max(d[a]["max"] for a in AXES) < claim else "no",
+                    chat[name][c]["tv_rate_rad_per_s"],
+                    chat[name][c]["hf_share"],
+                ]
+            )
+        lines += [
+            f"## {name}",
+            "",
+            md_table(
+                [
+                    "controller",
+                    "roll [deg]",
+                    "yaw [deg]",
+                    "pitch [deg]",
+                    "roll [rad]",
+                    "yaw [rad]",
+                    "pitch [rad]",
+                    f"< {claim} rad",
+                    f"< {claim} deg",
+                    "TV [rad/s]",
+                    "HF share",
+                ],
+                rows,
+            ),
+            "",
+        ]
         v = verdict[name]
-        lines += [f"Lowest peak error: **{v['lowest_peak_error']}**; least chattering (total "
-                  f"variation): **{v['least_chattering']}**.", ""]
+        lines += [
+            f"Lowest peak error: **{v['lowest_peak_error']}**; least chattering (total "
+            f"variation): **{v['least_chattering']}**.",
+            "",
+        ]
         lines += [f"![{f}]({f})" for f in figs[name]] + [""]
-    lines += ["## Chattering", "", f"![chattering]({chat_fig})", "",
-              "## What matches the paper and what does not", "", NOTES, ""]
+    lines += [
+        "## Chattering",
+        "",
+        f"![chattering]({chat_fig})",
+        "",
+        "## What matches the paper and what does not",
+        "",
+        NOTES,
+        "",
+    ]
     (args.out / "report.md").write_text("\n".join(lines))
     print(f"report: {args.out / 'report.md'}")
 

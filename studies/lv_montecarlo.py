@@ -52,9 +52,12 @@ def by_fault_kind(mc, inputs) -> dict:
     for code, name in KIND.items():
         sel = kinds == code
         k = int((~mc.success[sel]).sum())
-        out[name] = {"samples": int(sel.sum()), "failed": k,
-                     "rate": k / max(1, int(sel.sum())),
-                     "wilson95": list(wilson_interval(k, int(sel.sum())))}
+        out[name] = {
+            "samples": int(sel.sum()),
+            "failed": k,
+            "rate": k / max(1, int(sel.sum())),
+            "wilson95": list(wilson_interval(k, int(sel.sum()))),
+        }
     return out
 
 
@@ -68,14 +71,31 @@ def main():
     results = []
     for c in CONTROLLERS:
         t0 = time.perf_counter()
-        mc = js.monte_carlo(sc.replace(controller=c), n=n, seed=args.seed, sampler=sampler,
-                            out=args.out / "runs" / c, resume=True, progress=not args.smoke)
+        mc = js.monte_carlo(
+            sc.replace(controller=c),
+            n=n,
+            seed=args.seed,
+            sampler=sampler,
+            out=args.out / "runs" / c,
+            resume=True,
+            progress=not args.smoke,
+        )
         s = mc.summary()["success"]
-        print(f"{c:13s} success {s['rate']:.4f} [{s['wilson95'][0]:.4f}, {s['wilson95'][1]:.4f}] "
-              f"diverged {int(mc.failed.sum())}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(
+            f"{c:13s} success {s['rate']:.4f} [{s['wilson95'][0]:.4f}, {s['wilson95'][1]:.4f}] "
+            f"diverged {int(mc.failed.sum())}  ({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
         results.append(mc)
-    report = write_report(results, args.out, metric="iae", scenario=sc, sampler=sampler,
-                          n_envelope=min(64, n), title=f"{args.scenario}, {n} samples")
+    report = write_report(
+        results,
+        args.out,
+        metric="iae",
+        scenario=sc,
+        sampler=sampler,
+        n_envelope=min(64, n),
+        title=f"{args.scenario}, {n} samples",
+    )
     inputs = input_table(results[0])
     drivers = {mc.controller: failure_drivers(mc, inputs)[:8] for mc in results}
     kinds = {mc.controller: by_fault_kind(mc, inputs) for mc in results}
@@ -85,16 +105,30 @@ def main():
         k = int(mc.success.sum())
         ok = ~mc.failed
         summary[mc.controller] = {
-            "success_rate": k / mc.n, "wilson95": wilson_interval(k, mc.n),
-            "clopper_pearson95": clopper_pearson_interval(k, mc.n), "diverged": int(mc.failed.sum()),
-            "peak_error_deg": {q: float(np.percentile(peak_deg[mc.controller][ok], q))
-                               for q in (50, 95, 99)} if ok.any() else {},
+            "success_rate": k / mc.n,
+            "wilson95": wilson_interval(k, mc.n),
+            "clopper_pearson95": clopper_pearson_interval(k, mc.n),
+            "diverged": int(mc.failed.sum()),
+            "peak_error_deg": {
+                q: float(np.percentile(peak_deg[mc.controller][ok], q)) for q in (50, 95, 99)
+            }
+            if ok.any()
+            else {},
             "iae_mean": float(mc.metrics["iae"].sum(axis=1)[ok].mean()) if ok.any() else None,
         }
-    write_json(args.out / "results.json", {
-        "scenario": args.scenario, "samples": n, "seed": args.seed, "smoke": args.smoke,
-        "criterion": results[0].success_text, "summary": summary,
-        "failure_drivers": drivers, "failure_by_fault_kind": kinds})
+    write_json(
+        args.out / "results.json",
+        {
+            "scenario": args.scenario,
+            "samples": n,
+            "seed": args.seed,
+            "smoke": args.smoke,
+            "criterion": results[0].success_text,
+            "summary": summary,
+            "failure_drivers": drivers,
+            "failure_by_fault_kind": kinds,
+        },
+    )
 
     from jaxsmc.plotting import new_figure, save
 
@@ -109,21 +143,41 @@ def main():
     ax[0, 0].grid(alpha=0.3)
     ax[0, 0].legend(fontsize=8)
     peak_fig = save(fig, args.out / "peak_error_cdf.png").name
-    lines = [report.read_text(), "", "## Peak attitude error", "", f"![peak]({peak_fig})", "",
-             "## What drives failures", "",
-             "Spearman ρ of each sampled input with failure (1 = the criterion failed), per "
-             "controller; the strongest eight:", ""]
+    lines = [
+        report.read_text(),
+        "",
+        "## Peak attitude error",
+        "",
+        f"![peak]({peak_fig})",
+        "",
+        "## What drives failures",
+        "",
+        "Spearman ρ of each sampled input with failure (1 = the criterion failed), per "
+        "controller; the strongest eight:",
+        "",
+    ]
     for c, rows in drivers.items():
         if rows:
-            lines += [f"**{c}**: " + ", ".join(f"{r['input']} ({r['rho_with_failure']:+.2f})"
-                                               for r in rows), ""]
+            lines += [
+                f"**{c}**: "
+                + ", ".join(f"{r['input']} ({r['rho_with_failure']:+.2f})" for r in rows),
+                "",
+            ]
         else:
             lines += [f"**{c}**: no failures.", ""]
     if any(kinds.values()):
-        lines += ["Failure rate by the kind of the first faulty engine:", "",
-                  md_table(["controller", *KIND.values()],
-                           [[c, *[f"{d[k]['failed']}/{d[k]['samples']}" for k in KIND.values()]]
-                            for c, d in kinds.items()]), ""]
+        lines += [
+            "Failure rate by the kind of the first faulty engine:",
+            "",
+            md_table(
+                ["controller", *KIND.values()],
+                [
+                    [c, *[f"{d[k]['failed']}/{d[k]['samples']}" for k in KIND.values()]]
+                    for c, d in kinds.items()
+                ],
+            ),
+            "",
+        ]
     report.write_text("\n".join(lines))
     print(f"report: {report}")
 

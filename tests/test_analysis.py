@@ -32,13 +32,33 @@ def _error_linear(x, ref, p):
 
 
 def _static(error):
-    plant = Plant("static", lambda t, x, u, p: jnp.zeros_like(x), error, error_names=("e",),
-                  state_names=("a", "b", "c"))
-    ctrl = Controller("none", lambda g, m, t, y, r: (), lambda g, m, s, t, y, r, dt: (jnp.zeros(1), s),
-                      Nothing, lambda task="": Nothing())
-    return Scenario(params=Nothing(), model=Nothing(), gains=Nothing(), ref_params=(),
-                    x0=jnp.zeros(3), name="static", plant=plant, controller=ctrl,
-                    reference=lambda t, x, rp: (), t_final=0.1, dt=0.01)
+    plant = Plant(
+        "static",
+        lambda t, x, u, p: jnp.zeros_like(x),
+        error,
+        error_names=("e",),
+        state_names=("a", "b", "c"),
+    )
+    ctrl = Controller(
+        "none",
+        lambda g, m, t, y, r: (),
+        lambda g, m, s, t, y, r, dt: (jnp.zeros(1), s),
+        Nothing,
+        lambda task="": Nothing(),
+    )
+    return Scenario(
+        params=Nothing(),
+        model=Nothing(),
+        gains=Nothing(),
+        ref_params=(),
+        x0=jnp.zeros(3),
+        name="static",
+        plant=plant,
+        controller=ctrl,
+        reference=lambda t, x, rp: (),
+        t_final=0.1,
+        dt=0.01,
+    )
 
 
 BOX = Dispersion(tuple(Uncertain(f"x0[{i}]", "uniform", -1.0, 1.0) for i in range(3)))
@@ -72,9 +92,13 @@ def test_sensitivity_on_a_closed_loop():
     """Toy double integrator stepping to 0.5: a heavier mass slows the response (the switching gain
     is fixed), and d·sin(w t) with d > 0 initially pushes towards the target, so ISE rises with m and
     falls with d. Gradient and rank correlation must both say so, and rank m first."""
-    disp = Dispersion((Uncertain("params.m", "uniform", 0.6, 1.4),
-                       Uncertain("params.d", "uniform", 0.0, 1.0),
-                       Uncertain("params.w", "uniform", 2.0, 4.0)))
+    disp = Dispersion(
+        (
+            Uncertain("params.m", "uniform", 0.6, 1.4),
+            Uncertain("params.d", "uniform", 0.0, 1.0),
+            Uncertain("params.w", "uniform", 2.0, 4.0),
+        )
+    )
     res = sensitivity(toy.scenario(t_final=1.0), disp, n=64, seed=0, metric="ise")
     assert not res.failed.any()
     g, r = res.gradient_index, res.rank_correlation

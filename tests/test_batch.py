@@ -36,8 +36,15 @@ def test_sample_identical_across_batch_sizes():
 
 def test_monte_carlo_chunked_equals_unchunked(tmp_path):
     full = js.monte_carlo(toy.scenario(), n=10, seed=1, sampler=toy.sampler, progress=False)
-    chunked = js.monte_carlo(toy.scenario(), n=10, seed=1, sampler=toy.sampler, chunk_size=3,
-                             progress=False, out=tmp_path / "a")
+    chunked = js.monte_carlo(
+        toy.scenario(),
+        n=10,
+        seed=1,
+        sampler=toy.sampler,
+        chunk_size=3,
+        progress=False,
+        out=tmp_path / "a",
+    )
     for k in full.metrics:
         np.testing.assert_array_equal(full.metrics[k], chunked.metrics[k])
     for k in full.inputs:
@@ -49,33 +56,51 @@ def test_monte_carlo_chunked_equals_unchunked(tmp_path):
 
 def test_resume_after_interruption_gives_same_result(tmp_path):
     out = tmp_path / "run"
-    ref = js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2,
-                         progress=False, out=out)
+    ref = js.monte_carlo(
+        toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2, progress=False, out=out
+    )
     # Simulate a kill: drop some finished chunks and the final result, then resume.
     for name in ("chunk_000001.npz", "chunk_000004.npz"):
         (out / "chunks" / name).unlink()
     (out / "result.npz").unlink()
-    resumed = js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2,
-                             progress=False, out=out, resume=True)
+    resumed = js.monte_carlo(
+        toy.scenario(),
+        n=9,
+        seed=2,
+        sampler=toy.sampler,
+        chunk_size=2,
+        progress=False,
+        out=out,
+        resume=True,
+    )
     for k in ref.metrics:
         np.testing.assert_array_equal(ref.metrics[k], resumed.metrics[k])
     with pytest.raises(ResultsFolderError, match="--resume"):
-        js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2,
-                       progress=False, out=out)
+        js.monte_carlo(
+            toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2, progress=False, out=out
+        )
     with pytest.raises(ResultsFolderError, match="different study.*seed"):
-        js.monte_carlo(toy.scenario(), n=9, seed=3, sampler=toy.sampler, chunk_size=2,
-                       progress=False, out=out, resume=True)
+        js.monte_carlo(
+            toy.scenario(),
+            n=9,
+            seed=3,
+            sampler=toy.sampler,
+            chunk_size=2,
+            progress=False,
+            out=out,
+            resume=True,
+        )
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
     with pytest.raises(ResultsFolderError, match="not a jaxsmc results folder"):
-        js.monte_carlo(toy.scenario(), n=9, seed=2, sampler=toy.sampler, progress=False,
-                       out=foreign)
+        js.monte_carlo(
+            toy.scenario(), n=9, seed=2, sampler=toy.sampler, progress=False, out=foreign
+        )
 
 
 def test_diverging_samples_counted_not_averaged():
-    mc = js.monte_carlo(toy.scenario(), n=40, seed=0, sampler=toy.unstable_sampler,
-                        progress=False)
+    mc = js.monte_carlo(toy.scenario(), n=40, seed=0, sampler=toy.unstable_sampler, progress=False)
     unstable = mc.inputs["params.a"] > 0
     assert unstable.any() and (~unstable).any()
     np.testing.assert_array_equal(mc.failed, unstable)
@@ -108,8 +133,12 @@ def test_sharded_equals_single_device(tmp_path, devices):
     for d in (1, devices):
         path = tmp_path / f"d{d}.npz"
         env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-        subprocess.run([sys.executable, str(script), str(d), str(path), os.path.dirname(__file__)],
-                       check=True, env=env, timeout=300)
+        subprocess.run(
+            [sys.executable, str(script), str(d), str(path), os.path.dirname(__file__)],
+            check=True,
+            env=env,
+            timeout=300,
+        )
         out[d] = np.load(path)
     for k in ("x", "iae", "fail"):
         np.testing.assert_array_equal(out[1][k], out[devices][k])

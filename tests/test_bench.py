@@ -74,8 +74,9 @@ def test_chunked_runner_matches_batch_rollout():
     sc, sampler = harness.LOOPS["flexarm"].build(0.05)
     key, idx = jax.random.key(3), jnp.arange(8, dtype=jnp.int32)
     a, _ = batch_rollout(sc, sampler, key, idx, metrics=harness.BENCH_METRICS)
-    b, _ = harness.chunked_batch_rollout(sc, sampler, key, idx, metrics=harness.BENCH_METRICS,
-                                         chunk=4)
+    b, _ = harness.chunked_batch_rollout(
+        sc, sampler, key, idx, metrics=harness.BENCH_METRICS, chunk=4
+    )
     for k in a.metrics:
         np.testing.assert_allclose(b.metrics[k], a.metrics[k], rtol=1e-6, err_msg=k)
 
@@ -110,8 +111,18 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
 
 @pytest.mark.slow
 def test_benchmarks_study_smoke(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "studies" / "benchmarks.py"), "--smoke",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "studies" / "benchmarks.py"),
+            "--smoke",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["loops"]["lv"]["references"]["check"]["numpy_loop"]["ok"]

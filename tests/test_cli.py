@@ -8,8 +8,9 @@ import numpy as np
 
 
 def _cli(*args, timeout=600):
-    r = subprocess.run([sys.executable, "-m", "jaxsmc.cli", *args], capture_output=True, text=True,
-                       timeout=timeout)
+    r = subprocess.run(
+        [sys.executable, "-m", "jaxsmc.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout
 
@@ -19,15 +20,32 @@ def test_help_and_list():
     for cmd in ("list", "simulate", "montecarlo", "bench"):
         assert cmd in out
     out = _cli("list")
-    for name in ("flexarm-regulation", "flexarm-tracking", "lv-multi-fault", "lv-timevarying-fault"):
+    for name in (
+        "flexarm-regulation",
+        "flexarm-tracking",
+        "lv-multi-fault",
+        "lv-timevarying-fault",
+    ):
         assert name in out
     assert "adaptive-sta" in out and "asosmc" in out
 
 
 def test_simulate_writes_json_and_plot(tmp_path):
     j, png = tmp_path / "run.json", tmp_path / "run.png"
-    out = _cli("simulate", "flexarm-regulation", "--controller", "smc", "--set", "t_final=0.5",
-               "--set", "gains.k1=80", "--json", str(j), "--plot", str(png))
+    out = _cli(
+        "simulate",
+        "flexarm-regulation",
+        "--controller",
+        "smc",
+        "--set",
+        "t_final=0.5",
+        "--set",
+        "gains.k1=80",
+        "--json",
+        str(j),
+        "--plot",
+        str(png),
+    )
     assert "iae" in out
     data = json.loads(j.read_text())
     assert data["controller"] == "smc" and len(data["t"]) == 51
@@ -37,9 +55,21 @@ def test_simulate_writes_json_and_plot(tmp_path):
 
 def test_montecarlo_report_and_resume(tmp_path):
     out = tmp_path / "mc"
-    args = ["montecarlo", "flexarm-tracking", "--samples", "6", "--set", "t_final=0.3",
-            "--controllers", "smc,asosmc", "--out", str(out), "--quiet", "--disp",
-            "params.Ks1.low=0.5"]
+    args = [
+        "montecarlo",
+        "flexarm-tracking",
+        "--samples",
+        "6",
+        "--set",
+        "t_final=0.3",
+        "--controllers",
+        "smc,asosmc",
+        "--out",
+        str(out),
+        "--quiet",
+        "--disp",
+        "params.Ks1.low=0.5",
+    ]
     first = _cli(*args, "--resume")
     report = (out / "report.md").read_text()
     assert "Paired comparison against asosmc" in report

@@ -8,13 +8,15 @@ from scipy import stats
 import jaxsmc as js
 from jaxsmc.dispersion import Dispersion, Uncertain
 
-DISP = Dispersion((
-    Uncertain("params.m", "uniform", 0.8, 1.2, mode="scale", unit="-", doc="mass"),
-    Uncertain("params.d", "normal", mean=0.0, std=0.1, mode="set", unit="N"),
-    Uncertain("params.w", "loguniform", 1.0, 10.0, unit="rad/s"),
-    Uncertain("x0[0]", "truncnormal", -0.1, 0.1, mean=0.0, std=0.2, mode="add", unit="m"),
-    Uncertain("params.a", "choice", choices=(0.0, 1.0, 2.0)),
-))
+DISP = Dispersion(
+    (
+        Uncertain("params.m", "uniform", 0.8, 1.2, mode="scale", unit="-", doc="mass"),
+        Uncertain("params.d", "normal", mean=0.0, std=0.1, mode="set", unit="N"),
+        Uncertain("params.w", "loguniform", 1.0, 10.0, unit="rad/s"),
+        Uncertain("x0[0]", "truncnormal", -0.1, 0.1, mean=0.0, std=0.2, mode="add", unit="m"),
+        Uncertain("params.a", "choice", choices=(0.0, 1.0, 2.0)),
+    )
+)
 
 
 def _draws(disp, n=4000):

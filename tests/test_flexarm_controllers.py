@@ -32,11 +32,20 @@ def _b64(p):
     """b1..b10 in NumPy float64 straight from the physical parameters (eqs. (7)-(10))."""
     J11, J12, J21, J22 = (float(getattr(p, k)) for k in ("J11", "J12", "J21", "J22"))
     Ks1, Ks2 = float(p.Ks1), float(p.Ks2)
-    return np.array([
-        float(p.B11) / J11, Ks1 / J11, float(p.Ktg1) / J11, Ks1 * (1 / J11 + 1 / J12),
-        Ks2 / J21, float(p.Ktg2) / J21, float(p.B21) / J21, Ks2 * (1 / J21 + 1 / J22),
-        float(p.B22h) / J21, float(p.B22) * (1 / J21 + 1 / J22),
-    ])
+    return np.array(
+        [
+            float(p.B11) / J11,
+            Ks1 / J11,
+            float(p.Ktg1) / J11,
+            Ks1 * (1 / J11 + 1 / J12),
+            Ks2 / J21,
+            float(p.Ktg2) / J21,
+            float(p.B21) / J21,
+            Ks2 * (1 / J21 + 1 / J22),
+            float(p.B22h) / J21,
+            float(p.B22) * (1 / J21 + 1 / J22),
+        ]
+    )
 
 
 def test_default_gains_are_the_papers():
@@ -150,8 +159,9 @@ def test_adaptive_law_makes_the_lyapunov_function_decrease(name, task):
             if name == "asmc":
                 v = np.array([g.k1, g.k2]) * np.sign(s_np)
             else:
-                v = (np.array([g.k11, g.k21]) * np.sqrt(np.abs(s_np)) * np.sign(s_np)
-                     + np.array([g.k12, g.k22]) * np.asarray(z))
+                v = np.array([g.k11, g.k21]) * np.sqrt(np.abs(s_np)) * np.sign(s_np) + np.array(
+                    [g.k12, g.k22]
+                ) * np.asarray(z)
             np.testing.assert_allclose([v1, v2], -s_np * v, rtol=1e-7, atol=1e-7)
 
 
@@ -202,7 +212,7 @@ def test_mpc_prediction_matrices_and_optimum():
         ys, xk, uk = [], x, u_prev
         for i in range(g.np_):
             if i < g.nc:
-                uk = uk + dU[2 * i: 2 * i + 2]
+                uk = uk + dU[2 * i : 2 * i + 2]
             xk = Ad @ xk + Bd @ uk
             ys.append(C @ xk)
         np.testing.assert_allclose(F @ xa + Phi @ dU, np.concatenate(ys), rtol=1e-9, atol=1e-9)
@@ -238,7 +248,8 @@ def test_nominal_closed_loop_converges(name):
     leaves = ("params", "model", "gains", "ref_params", "x0")
     both = jax.tree_util.tree_map(
         lambda a, b: jnp.stack([jnp.asarray(a), jnp.asarray(b)]),
-        {k: getattr(reg, k) for k in leaves}, {k: getattr(trk, k) for k in leaves},
+        {k: getattr(reg, k) for k in leaves},
+        {k: getattr(trk, k) for k in leaves},
     )
     res = jax.jit(jax.vmap(lambda d: rollout(reg.replace(**d), metrics=_LAST_SECOND)))(both)
     np.testing.assert_array_equal(res.fail_step, [-1, -1])
@@ -257,11 +268,18 @@ def _rhs(p):
 
     def f(t, x, u):
         i = u + amp * np.sin(w * t + ph)
-        return np.array([
-            x[2], x[3], -b1 * x[2] + b2 * x[1] + b3 * i[0], b1 * x[2] - b4 * x[1] - b3 * i[0],
-            x[6], x[7], -b7 * x[6] + b5 * x[5] + b9 * x[7] + b6 * i[1],
-            b7 * x[6] - b8 * x[5] - b10 * x[7] - b6 * i[1],
-        ])
+        return np.array(
+            [
+                x[2],
+                x[3],
+                -b1 * x[2] + b2 * x[1] + b3 * i[0],
+                b1 * x[2] - b4 * x[1] - b3 * i[0],
+                x[6],
+                x[7],
+                -b7 * x[6] + b5 * x[5] + b9 * x[7] + b6 * i[1],
+                b7 * x[6] - b8 * x[5] - b10 * x[7] - b6 * i[1],
+            ]
+        )
 
     return f
 
@@ -295,8 +313,15 @@ def _solve_ivp_closed_loop(sc, n_ctrl, h):
         t = jnp.float64(k * h)
         y = jnp.asarray(x)
         u, cs = step(cs, t, y)
-        sol = solve_ivp(f, (k * h, (k + 1) * h), x, args=(np.asarray(u),), method="DOP853",
-                        rtol=1e-12, atol=1e-12)
+        sol = solve_ivp(
+            f,
+            (k * h, (k + 1) * h),
+            x,
+            args=(np.asarray(u),),
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-12,
+        )
         x = sol.y[:, -1]
         xs.append(x)
     return np.array(xs)
@@ -346,8 +371,15 @@ def test_asosmc_shadowing_over_the_chattering_regime():
             y = jnp.asarray(tr.x[k])
             u, cs = step(cs, t, y)
             np.testing.assert_allclose(u, tr.u[k], rtol=1e-12, atol=1e-12)
-            sol = solve_ivp(f, (k * 1e-3, (k + 1) * 1e-3), tr.x[k], args=(tr.u[k],),
-                            method="DOP853", rtol=1e-12, atol=1e-12)
+            sol = solve_ivp(
+                f,
+                (k * 1e-3, (k + 1) * 1e-3),
+                tr.x[k],
+                args=(tr.u[k],),
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-12,
+            )
             np.testing.assert_allclose(sol.y[:, -1], tr.x[k + 1], rtol=0, atol=1e-7)
 
 
@@ -379,8 +411,10 @@ def test_gradient_of_cost_wrt_gains_is_finite(name):
     assert leaves and all(bool(jnp.all(jnp.isfinite(v))) for v in leaves)
     assert any(float(jnp.max(jnp.abs(v))) > 0 for v in leaves)
     # At rest on the reference without disturbance s = 0 at every sample: still finite.
-    rest = sc.replace(params=sc.params.replace(dist_amp=jnp.zeros(2)),
-                      ref_params=sc.ref_params.replace(amp=jnp.zeros(2)))
+    rest = sc.replace(
+        params=sc.params.replace(dist_amp=jnp.zeros(2)),
+        ref_params=sc.ref_params.replace(amp=jnp.zeros(2)),
+    )
     leaves = jax.tree_util.tree_leaves(grad_fn(sc.gains, rest))
     assert all(bool(jnp.all(jnp.isfinite(v))) for v in leaves)
 

@@ -109,8 +109,14 @@ def test_energy_dissipates_without_input():
         p = fa.Params(**QUANSER, dist_amp=jnp.zeros(2))
 
         def energy(x):
-            return 0.5 * (p.J11 * x[2] ** 2 + p.J12 * (x[2] + x[3]) ** 2 + p.Ks1 * x[1] ** 2
-                          + p.J21 * x[6] ** 2 + p.J22 * (x[6] + x[7]) ** 2 + p.Ks2 * x[5] ** 2)
+            return 0.5 * (
+                p.J11 * x[2] ** 2
+                + p.J12 * (x[2] + x[3]) ** 2
+                + p.Ks1 * x[1] ** 2
+                + p.J21 * x[6] ** 2
+                + p.J22 * (x[6] + x[7]) ** 2
+                + p.Ks2 * x[5] ** 2
+            )
 
         rng = np.random.default_rng(3)
         for _ in range(4):
@@ -127,8 +133,15 @@ def test_energy_dissipates_without_input():
 
 @pytest.mark.parametrize(
     "field,value",
-    [("J12", -0.1), ("Ks2", 0.0), ("B11", -1.0), ("Ktg1", float("nan")), ("B22", -1e-3),
-     ("dist_amp", jnp.array([-0.1, 0.0])), ("dist_freq", jnp.zeros(3))],
+    [
+        ("J12", -0.1),
+        ("Ks2", 0.0),
+        ("B11", -1.0),
+        ("Ktg1", float("nan")),
+        ("B22", -1e-3),
+        ("dist_amp", jnp.array([-0.1, 0.0])),
+        ("dist_freq", jnp.zeros(3)),
+    ],
 )
 def test_params_validate_names_the_field(field, value):
     with pytest.raises(ValueError, match=f"Params.{field}"):

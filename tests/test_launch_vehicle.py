@@ -29,8 +29,9 @@ def test_kinematics_componentwise_matches_matrix_and_inverse():
         for x in _random_states(20):
             x = jnp.asarray(x)
             z = np.asarray(lv.kinematics_matrix(x[:3]))
-            np.testing.assert_allclose(lv.euler_rates(x), z @ np.asarray(x[3:]), rtol=1e-13,
-                                       atol=1e-13)
+            np.testing.assert_allclose(
+                lv.euler_rates(x), z @ np.asarray(x[3:]), rtol=1e-13, atol=1e-13
+            )
             # det Z = sec ψ (the standard form; the paper's printed −secψ cosφ entry is not).
             assert np.linalg.det(z) == pytest.approx(1.0 / math.cos(float(x[1])), rel=1e-12)
             p = lv.LVParams()
@@ -61,8 +62,9 @@ def test_zdot_and_f1_agree_with_the_plant():
             np.testing.assert_allclose(x2_dot, expected, rtol=1e-10, atol=1e-14)
             # Ż ω on its own, against jax.jvp of the matrix Z(Ω) along Ω̇:
             _, zdot = jax.jvp(lv.kinematics_matrix, (x[:3],), (lv.euler_rates(x),))
-            np.testing.assert_allclose(lv._zdot_omega(lv._trig(x), x[3:]), zdot @ x[3:],
-                                       rtol=1e-11, atol=1e-14)
+            np.testing.assert_allclose(
+                lv._zdot_omega(lv._trig(x), x[3:]), zdot @ x[3:], rtol=1e-11, atol=1e-14
+            )
 
 
 def _rotation(att):
@@ -130,8 +132,9 @@ def test_reference_is_the_filter_step_response():
         np.testing.assert_allclose(r0.x1d, rp.start, atol=0)
         np.testing.assert_allclose(r0.dx1d, 0.0, atol=0)
         for t in (0.5, 3.0, 17.0, 45.0):
-            r, dr = jax.jvp(lambda tt: lv.reference(tt, None, rp), (jnp.asarray(t),),
-                            (jnp.asarray(1.0),))
+            r, dr = jax.jvp(
+                lambda tt: lv.reference(tt, None, rp), (jnp.asarray(t),), (jnp.asarray(1.0),)
+            )
             np.testing.assert_allclose(dr.x1d, r.dx1d, rtol=1e-12, atol=1e-16)
             np.testing.assert_allclose(dr.dx1d, r.ddx1d, rtol=1e-12, atol=1e-16)
             residual = r.ddx1d + 0.4 * r.dx1d + 0.04 * (r.x1d - rp.command)
@@ -144,7 +147,10 @@ def test_disturbance_models():
     for t in (0.0, 0.7, 2.0):
         np.testing.assert_allclose(
             lv.disturbance_torque(t, d),
-            0.05 * np.array([np.sin(t), np.cos(2 * t), np.sin(3 * t)]), rtol=1e-6, atol=1e-8)
+            0.05 * np.array([np.sin(t), np.cos(2 * t), np.sin(3 * t)]),
+            rtol=1e-6,
+            atol=1e-8,
+        )
     # At max-q with no gust the aerodynamic moment is q S d C_m (≈ 3.4e5 N·m about pitch).
     aero = d.replace(aero=True, amp=jnp.zeros(3), gust_sin=jnp.zeros(3))
     expected = 35e3 * math.pi * 2.5**2 * 5.0 * np.array([0.002, 0.1, 0.1])
@@ -153,15 +159,23 @@ def test_disturbance_models():
     assert float(jnp.abs(lv.disturbance_torque(0.0, aero)).max()) == 0.0
     assert float(jnp.abs(lv.disturbance_torque(101.0, aero)).max()) == 0.0
     tau = (20.0 - 55.0) / 45.0
-    np.testing.assert_allclose(lv.disturbance_torque(20.0, aero), expected * (1 - tau**2) ** 2,
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        lv.disturbance_torque(20.0, aero), expected * (1 - tau**2) ** 2, rtol=1e-5
+    )
     # Sloshing: the first mode's free response, e^{−ζwt}(a_s sin wt + a_c cos wt).
-    slosh = d.replace(slosh=True, amp=jnp.zeros(3), slosh_sin=jnp.zeros(3),
-                      slosh_cos=jnp.asarray([0.0, 1e5, -2e5]))
+    slosh = d.replace(
+        slosh=True,
+        amp=jnp.zeros(3),
+        slosh_sin=jnp.zeros(3),
+        slosh_cos=jnp.asarray([0.0, 1e5, -2e5]),
+    )
     np.testing.assert_allclose(lv.disturbance_torque(0.0, slosh), [0.0, 1e5, -2e5], rtol=1e-6)
     w = 2 * math.pi * 0.7
-    np.testing.assert_allclose(lv.disturbance_torque(30.0, slosh)[1],
-                               1e5 * math.exp(-0.02 * w * 30) * math.cos(w * 30), rtol=1e-4)
+    np.testing.assert_allclose(
+        lv.disturbance_torque(30.0, slosh)[1],
+        1e5 * math.exp(-0.02 * w * 30) * math.cos(w * 30),
+        rtol=1e-4,
+    )
 
 
 def test_inertia_decrease_and_floor():

@@ -1,6 +1,5 @@
 """Paper A's four launch-vehicle controllers: laws, adaptation, safety at s = 0, closed loop."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,8 +30,9 @@ def _some_state(name, rng):
     """A controller state away from its initial values (so every term of the law is exercised)."""
     v = lambda scale: jnp.asarray(rng.normal(0, scale, 3))  # noqa: E731
     if name == "adaptive-sta":
-        return AdaptiveSTAState(nu=v(0.05), p_hat=jnp.abs(v(0.5)), theta_hat=v(0.01),
-                                d_hat=v(0.02), x2_dot=v(0.01))
+        return AdaptiveSTAState(
+            nu=v(0.05), p_hat=jnp.abs(v(0.5)), theta_hat=v(0.01), d_hat=v(0.02), x2_dot=v(0.01)
+        )
     if name == "sta":
         return STAState(nu=v(0.05))
     return ()
@@ -68,8 +68,14 @@ def test_law_gives_the_designed_sliding_dynamics(name):
                 d2 = np.sum((np.asarray(lam_in)[None] - np.asarray(g.centres)) ** 2, axis=1)
                 memb = np.exp(-d2 / np.asarray(g.widths) ** 2)
                 ss = np.sum((memb / memb.sum()) ** 2)
-                expected = (-g.lam * sig + state.nu - 0.5 * s * state.p_hat * ss - 0.5 * s
-                            - state.d_hat - terms.g(state.theta_hat))
+                expected = (
+                    -g.lam * sig
+                    + state.nu
+                    - 0.5 * s * state.p_hat * ss
+                    - 0.5 * s
+                    - state.d_hat
+                    - terms.g(state.theta_hat)
+                )
             np.testing.assert_allclose(s_dot, expected, rtol=1e-8, atol=1e-12)
 
 
@@ -85,18 +91,21 @@ def test_adaptive_laws_advance_as_eqs_18_to_20():
         terms = lv.tracking_terms(model, t, x, ref)
         s = np.asarray(terms.e1 + terms.e2)
         # G = f2 B = Z J⁻¹ B built as a matrix, independently of the component-wise code.
-        G = np.asarray(lv.kinematics_matrix(x[:3])) * np.asarray(
-            lv.control_effectiveness(model) / model.inertia)[None, :]
+        G = (
+            np.asarray(lv.kinematics_matrix(x[:3]))
+            * np.asarray(lv.control_effectiveness(model) / model.inertia)[None, :]
+        )
         np.testing.assert_allclose(new.theta_hat - state.theta_hat, dt * G.T @ s, rtol=1e-10)
         np.testing.assert_allclose(new.d_hat - state.d_hat, dt * s, rtol=1e-12)
         np.testing.assert_allclose(new.nu - state.nu, -dt * g.alpha * np.sign(s), rtol=1e-12)
-        basis = fuzzy.basis(fuzzy_input(terms, state.x2_dot) / g.scale,
-                            g.centres, g.widths)
-        np.testing.assert_allclose(new.p_hat - state.p_hat, dt * s * s * np.sum(basis**2),
-                                   rtol=1e-10)
+        basis = fuzzy.basis(fuzzy_input(terms, state.x2_dot) / g.scale, g.centres, g.widths)
+        np.testing.assert_allclose(
+            new.p_hat - state.p_hat, dt * s * s * np.sum(basis**2), rtol=1e-10
+        )
         # The next Λ uses the model's prediction ẋ2 = f1 + f2 B δ.
-        np.testing.assert_allclose(new.x2_dot, terms.f1 + G @ np.asarray(delta), rtol=1e-10,
-                                   atol=1e-14)
+        np.testing.assert_allclose(
+            new.x2_dot, terms.f1 + G @ np.asarray(delta), rtol=1e-10, atol=1e-14
+        )
 
 
 def test_fuzzy_basis_is_normalised_and_safe_far_from_the_rules():
@@ -151,13 +160,21 @@ def test_gradient_through_a_short_rollout_is_finite():
 def _numpy_dynamics(t, x, u, p):
     """Eqs. (2)-(4) written again in NumPy, as a slow reference independent of the JAX plant."""
     phi, psi = x[0], x[1]
-    z = np.array([[1, np.tan(psi) * np.sin(phi), np.tan(psi) * np.cos(phi)],
-                  [0, np.cos(phi), -np.sin(phi)],
-                  [0, np.sin(phi) / np.cos(psi), np.cos(phi) / np.cos(psi)]])
+    z = np.array(
+        [
+            [1, np.tan(psi) * np.sin(phi), np.tan(psi) * np.cos(phi)],
+            [0, np.cos(phi), -np.sin(phi)],
+            [0, np.sin(phi) / np.cos(psi), np.cos(phi) / np.cos(psi)],
+        ]
+    )
     j = np.asarray(p.inertia)
-    b = -float(p.thrust) * np.array([4 * float(p.R) + 2 * float(p.r),
-                                     3 * (float(p.x_r) - float(p.x_z)),
-                                     3 * (float(p.x_r) - float(p.x_z))])
+    b = -float(p.thrust) * np.array(
+        [
+            4 * float(p.R) + 2 * float(p.r),
+            3 * (float(p.x_r) - float(p.x_z)),
+            3 * (float(p.x_r) - float(p.x_z)),
+        ]
+    )
     d = 0.05 * np.array([np.sin(t), np.cos(2 * t), np.sin(3 * t)])
     w = x[3:]
     return np.concatenate([z @ w, (-np.cross(w, j * w) + b * u + d) / j])
@@ -166,9 +183,11 @@ def _numpy_dynamics(t, x, u, p):
 def test_faulted_closed_loop_agrees_with_solve_ivp():
     """adaptive-sta through bias, lock-in-place and loss faults: the rollout (RK4, 1 ms, ZOH) and
     DOP853 at rtol 1e-12 on each held-input interval give the same trajectory."""
-    faults = lv.FaultSchedule.of(lv.bias("core1", deg=-1.0, onset=0.05),
-                                 lv.stuck("booster4", onset=0.1),
-                                 lv.loss("booster2", efficiency=0.5, onset=0.15))
+    faults = lv.FaultSchedule.of(
+        lv.bias("core1", deg=-1.0, onset=0.05),
+        lv.stuck("booster4", onset=0.1),
+        lv.loss("booster2", efficiency=0.5, onset=0.15),
+    )
     with jax.enable_x64(True):
         sc = lvs.multi_fault().replace(t_final=0.25)
         sc = sc.replace(params=sc.params.replace(faults=faults)).astype(jnp.float64)
@@ -187,8 +206,14 @@ def test_faulted_closed_loop_agrees_with_solve_ivp():
             u_cmd, cstate = step(sc.gains, sc.model, cstate, t, jnp.asarray(x), ref, dt)
             u, astate = actuate(t, u_cmd, astate, p)
             u = np.asarray(u)
-            sol = solve_ivp(lambda tt, xx, u=u: _numpy_dynamics(tt, xx, u, p), (t, t + dt), x,
-                            method="DOP853", rtol=1e-12, atol=1e-15)
+            sol = solve_ivp(
+                lambda tt, xx, u=u: _numpy_dynamics(tt, xx, u, p),
+                (t, t + dt),
+                x,
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-15,
+            )
             x = sol.y[:, -1]
             xs.append(x)
     xs = np.asarray(xs)

@@ -22,8 +22,9 @@ def test_design_api_builds_a_schedule():
         lv.stuck("core3", onset=15.0),
         lv.floating("core2", onset=30.0),
     ).validate()
-    np.testing.assert_array_equal(faults.kind,
-                                  [0, lv.LOSS, lv.BIAS, lv.BIAS, 0, lv.FLOAT, lv.STUCK, 0])
+    np.testing.assert_array_equal(
+        faults.kind, [0, lv.LOSS, lv.BIAS, lv.BIAS, 0, lv.FLOAT, lv.STUCK, 0]
+    )
     np.testing.assert_allclose(np.asarray(faults.bias)[[2, 3]], np.radians([3.0, -3.0]), rtol=1e-6)
     np.testing.assert_allclose(faults.amp[2], math.radians(0.5), rtol=1e-6)
     assert float(faults.efficiency[1]) == 0.5 and float(faults.onset[6]) == 15.0
@@ -57,8 +58,9 @@ def test_allocation_then_fault_free_engines_return_the_command(dtype):
             delta = jnp.asarray(delta, dtype)
             applied, state = lv.actuate(1.0, delta, state, p)
             assert applied.dtype == dtype
-            np.testing.assert_allclose(applied, delta, rtol=0,
-                                       atol=4 * eps * float(jnp.max(jnp.abs(delta))))
+            np.testing.assert_allclose(
+                applied, delta, rtol=0, atol=4 * eps * float(jnp.max(jnp.abs(delta)))
+            )
             # Minimum norm: each of the two engine groups takes half of the equivalent command.
             eng = lv.allocate(delta)
             np.testing.assert_allclose(eng[:4], eng[4:], rtol=0, atol=0)
@@ -66,6 +68,7 @@ def test_allocation_then_fault_free_engines_return_the_command(dtype):
 
 def _open_loop(delta0, delta1):
     """A 'controller' that commands δ(t) = δ0 + δ1 t whatever the state."""
+
     def step(gains, model, state, t, y, ref, dt):
         return jnp.asarray(delta0, y.dtype) + jnp.asarray(delta1, y.dtype) * t, state
 
@@ -80,9 +83,17 @@ ONSET, T_FINAL, DT = 0.1, 0.2, 1e-3
 def _run(faults):
     base = lvs.multi_fault()
     sc = Scenario(
-        params=base.params.replace(faults=faults), model=base.model, gains=(),
-        ref_params=base.ref_params, x0=base.x0, name="lv-open-loop", plant=lv.PLANT,
-        controller=OPEN_LOOP, reference=lv.reference, t_final=T_FINAL, dt=DT,
+        params=base.params.replace(faults=faults),
+        model=base.model,
+        gains=(),
+        ref_params=base.ref_params,
+        x0=base.x0,
+        name="lv-open-loop",
+        plant=lv.PLANT,
+        controller=OPEN_LOOP,
+        reference=lv.reference,
+        t_final=T_FINAL,
+        dt=DT,
         control_dt=DT,
     ).astype(jnp.float64)
     return js.simulate(sc, log_every=1), sc
@@ -107,13 +118,17 @@ def _expected_engine_change(fault, t):
     return out
 
 
-@pytest.mark.parametrize("fault", [
-    lv.bias("booster4", deg=-3.0, onset=ONSET),
-    lv.bias("booster3", deg=1.0, amp_deg=0.5, freq=20.0, onset=ONSET),
-    lv.loss("booster2", efficiency=0.5, onset=ONSET),
-    lv.stuck("core3", onset=ONSET),
-    lv.floating("core2", onset=ONSET),
-], ids=["bias", "tv-bias", "loss", "stuck", "float"])
+@pytest.mark.parametrize(
+    "fault",
+    [
+        lv.bias("booster4", deg=-3.0, onset=ONSET),
+        lv.bias("booster3", deg=1.0, amp_deg=0.5, freq=20.0, onset=ONSET),
+        lv.loss("booster2", efficiency=0.5, onset=ONSET),
+        lv.stuck("core3", onset=ONSET),
+        lv.floating("core2", onset=ONSET),
+    ],
+    ids=["bias", "tv-bias", "loss", "stuck", "float"],
+)
 def test_each_fault_kind_reaches_the_plant(fault):
     with jax.enable_x64(True):
         nominal, sc = _run(lv.FaultSchedule.none())
@@ -121,13 +136,14 @@ def test_each_fault_kind_reaches_the_plant(fault):
         k_on = int(round(ONSET / DT))
         # Identical up to and including the state at the onset, different afterwards.
         np.testing.assert_array_equal(faulted.x[: k_on + 1], nominal.x[: k_on + 1])
-        assert np.all(np.abs(faulted.x[k_on + 1:, 3:] - nominal.x[k_on + 1:, 3:]).max(axis=1) > 0)
+        assert np.all(np.abs(faulted.x[k_on + 1 :, 3:] - nominal.x[k_on + 1 :, 3:]).max(axis=1) > 0)
         # The body-rate change is the fault's torque J⁻¹ B A Δδ_eng integrated under the ZOH; the
         # gyroscopic coupling (quadratic in ω ~ 0.02 rad/s over 0.1 s) adds well under 1 %.
         beta = np.asarray(lv.control_effectiveness(sc.params)) / np.asarray(sc.params.inertia)
         n = int(round(T_FINAL / DT))
-        dw = sum(beta * (lv.ALLOCATION @ _expected_engine_change(fault, k * DT)) * DT
-                 for k in range(n))
+        dw = sum(
+            beta * (lv.ALLOCATION @ _expected_engine_change(fault, k * DT)) * DT for k in range(n)
+        )
         got = faulted.x[-1, 3:] - nominal.x[-1, 3:]
         np.testing.assert_allclose(got, dw, rtol=1e-2, atol=1e-3 * np.abs(dw).max())
         assert np.abs(dw).max() > 1e-4
@@ -177,8 +193,9 @@ def test_thousands_of_schedules_vmap_in_one_program():
     assert np.all((ratio >= 0.9) & (ratio <= 1.1))
     assert draws.params.disturbance.slosh and draws.params.disturbance.aero
     # The controller's model is never dispersed.
-    np.testing.assert_array_equal(np.asarray(draws.model.inertia),
-                                  np.broadcast_to(sc.model.inertia, (2048, 3)))
+    np.testing.assert_array_equal(
+        np.asarray(draws.model.inertia), np.broadcast_to(sc.model.inertia, (2048, 3))
+    )
     assert np.all(np.asarray(draws.model.faults.kind) == lv.NONE)
     # The same key gives the same sample; every schedule runs through one compiled actuator.
     again = jax.jit(lvs.sample)(keys[7], sc)

@@ -18,8 +18,9 @@ def _execute_notebook(path: Path, tmp_path: Path):
     nb = jupytext.read(path)
     os.environ["JAXSMC_SMOKE"] = "1"
     try:
-        nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                resources={"metadata": {"path": str(tmp_path)}}).execute()
+        nbclient.NotebookClient(
+            nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+        ).execute()
     finally:
         os.environ.pop("JAXSMC_SMOKE", None)
     return nb
@@ -28,14 +29,23 @@ def _execute_notebook(path: Path, tmp_path: Path):
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "notebooks").glob("*.py")))
 def test_notebook_executes(name, tmp_path):
     nb = _execute_notebook(ROOT / "notebooks" / name, tmp_path)
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-              if o.get("output_type") == "error"]
+    errors = [
+        o
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        if o.get("output_type") == "error"
+    ]
     assert not errors
 
 
 def _study(script: str, out: Path, *extra):
-    r = subprocess.run([sys.executable, str(ROOT / "studies" / script), "--smoke", "--out", str(out),
-                        *extra], capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "studies" / script), "--smoke", "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return r
 

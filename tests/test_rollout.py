@@ -56,6 +56,7 @@ def test_zero_order_hold_and_decimated_log():
 
 def test_memory_does_not_grow_with_horizon():
     """Without a log the compiled rollout's temporaries do not depend on the number of steps."""
+
     def temp_bytes(t_final):
         sc = toy.scenario(t_final=t_final)
         f = jax.jit(lambda s: js.rollout(s).metrics)

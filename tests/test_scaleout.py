@@ -45,8 +45,9 @@ def test_kill_9_then_resume_is_bit_identical(tmp_path):
     script = tmp_path / "run.py"
     script.write_text(SCRIPT)
     ref, cut = tmp_path / "ref", tmp_path / "cut"
-    subprocess.run([sys.executable, str(script), TESTS, str(ref), "20.0"], check=True, env=_env(),
-                   timeout=600)
+    subprocess.run(
+        [sys.executable, str(script), TESTS, str(ref), "20.0"], check=True, env=_env(), timeout=600
+    )
     proc = subprocess.Popen([sys.executable, str(script), TESTS, str(cut), "20.0"], env=_env())
     chunks = cut / "chunks"
     deadline = time.time() + 300
@@ -59,8 +60,9 @@ def test_kill_9_then_resume_is_bit_identical(tmp_path):
     proc.wait()
     done = len(list(chunks.glob("chunk_*.npz")))
     assert 3 <= done < 12
-    subprocess.run([sys.executable, str(script), TESTS, str(cut), "20.0"], check=True, env=_env(),
-                   timeout=600)
+    subprocess.run(
+        [sys.executable, str(script), TESTS, str(cut), "20.0"], check=True, env=_env(), timeout=600
+    )
     a, b = _load(ref), _load(cut)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
@@ -77,12 +79,19 @@ def test_two_processes_with_jax_distributed_match_one(tmp_path):
     script = tmp_path / "run.py"
     script.write_text(SCRIPT)
     one, two = tmp_path / "one", tmp_path / "two"
-    subprocess.run([sys.executable, str(script), TESTS, str(one), "1.0"], check=True, env=_env(),
-                   timeout=600)
+    subprocess.run(
+        [sys.executable, str(script), TESTS, str(one), "1.0"], check=True, env=_env(), timeout=600
+    )
     addr = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, str(script), TESTS, str(two), "1.0", addr, str(p)],
-                              env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-             for p in (0, 1)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(script), TESTS, str(two), "1.0", addr, str(p)],
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        for p in (0, 1)
+    ]
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err.decode()[-2000:]

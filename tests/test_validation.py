@@ -24,7 +24,10 @@ from jaxsmc import scenarios
         (dict(t_final=1.0005), r"t_final must be a whole number of steps"),
         (dict(control_dt=0.015), r"control_dt must be a whole multiple of dt"),
         (dict(integrator="rk45"), r"unknown integrator 'rk45'"),
-        (dict(x0=jnp.array([0.0, 0.0, 1.0])), r"x0 must have 2 entries \(x1, x2\), got shape \(3,\)"),
+        (
+            dict(x0=jnp.array([0.0, 0.0, 1.0])),
+            r"x0 must have 2 entries \(x1, x2\), got shape \(3,\)",
+        ),
         (dict(x0=jnp.array([0.0, np.nan])), r"x0 must be finite"),
         (dict(params=toy.ToyParams(m=-2.0)), r"params\.m must be > 0, got -2\.0"),
         (dict(gains=toy.ToyGains(k=0.0)), r"gains\.k must be > 0, got 0\.0"),
@@ -57,8 +60,9 @@ def test_bad_names_and_counts():
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "jaxsmc.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "jaxsmc.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 @pytest.mark.parametrize(

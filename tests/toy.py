@@ -47,8 +47,14 @@ def within_bounds(x, p):
     return jnp.all(jnp.abs(x) < 50.0)
 
 
-PLANT = Plant("toy", dynamics, error, within_bounds=within_bounds, error_names=("x1",),
-              state_names=("x1", "x2"))
+PLANT = Plant(
+    "toy",
+    dynamics,
+    error,
+    within_bounds=within_bounds,
+    error_names=("x1",),
+    state_names=("x1", "x2"),
+)
 
 
 def _init(gains, model, t, y, ref):
@@ -69,18 +75,32 @@ def reference(t, x, rp):
 
 
 def scenario(**kw) -> Scenario:
-    base = dict(params=ToyParams(), model=ToyParams(), gains=ToyGains(), ref_params=0.5,
-                x0=jnp.array([0.0, 0.0]), name="toy", plant=PLANT, controller=SMC,
-                reference=reference, t_final=2.0, dt=0.01, controllers=(("smc", SMC),),
-                success=lambda m: m["peak"][:, 0] < 1.0, success_text="peak |x1 − r| < 1")
+    base = dict(
+        params=ToyParams(),
+        model=ToyParams(),
+        gains=ToyGains(),
+        ref_params=0.5,
+        x0=jnp.array([0.0, 0.0]),
+        name="toy",
+        plant=PLANT,
+        controller=SMC,
+        reference=reference,
+        t_final=2.0,
+        dt=0.01,
+        controllers=(("smc", SMC),),
+        success=lambda m: m["peak"][:, 0] < 1.0,
+        success_text="peak |x1 − r| < 1",
+    )
     base.update(kw)
     return Scenario(**base)
 
 
 def sampler(key, sc):
     k1, k2 = jax.random.split(key)
-    p = sc.params.replace(m=jax.random.uniform(k1, minval=0.5, maxval=1.5),
-                          d=jax.random.uniform(k2, minval=-0.5, maxval=0.5))
+    p = sc.params.replace(
+        m=jax.random.uniform(k1, minval=0.5, maxval=1.5),
+        d=jax.random.uniform(k2, minval=-0.5, maxval=0.5),
+    )
     return sc.replace(params=p)
 
 

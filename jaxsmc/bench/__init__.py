@@ -20,14 +20,22 @@ def main(argv=None) -> int:
 
     Exit code 0, or 1 when a reference disagrees with jaxsmc (it is then not timed).
     """
-    ap = argparse.ArgumentParser(prog="jaxsmc bench", description=(
-        "Throughput of jaxsmc's batched rollout against a per-sample NumPy loop, vectorised "
-        "NumPy and Numba on the launch-vehicle (heavy) and flexible-arm (light) closed loops."))
+    ap = argparse.ArgumentParser(
+        prog="jaxsmc bench",
+        description=(
+            "Throughput of jaxsmc's batched rollout against a per-sample NumPy loop, vectorised "
+            "NumPy and Numba on the launch-vehicle (heavy) and flexible-arm (light) closed loops."
+        ),
+    )
     ap.add_argument("--quick", action="store_true", help="fewer sizes and shorter runs (~1-2 min)")
     ap.add_argument("--json", metavar="OUT", help="write the results to this JSON file")
     ap.add_argument("--loops", default="lv,flexarm", help="comma-separated: lv, flexarm")
-    ap.add_argument("--devices", type=int, default=None,
-                    help="host devices of the jaxsmc runs on CPU (default: one per core)")
+    ap.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="host devices of the jaxsmc runs on CPU (default: one per core)",
+    )
     args = ap.parse_args(argv)
 
     from jaxsmc.bench import harness
@@ -41,6 +49,10 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
         print(f"wrote {args.json}")
-    checks = [c for r in results["loops"].values()
-              for c in r.get("references", {}).get("check", {}).values() if "ok" in c]
+    checks = [
+        c
+        for r in results["loops"].values()
+        for c in r.get("references", {}).get("check", {}).values()
+        if "ok" in c
+    ]
     return 0 if all(c["ok"] for c in checks) else 1

@@ -46,10 +46,27 @@ from jaxsmc.metrics import IntegralErrors, PeakError
 from jaxsmc.sim.batch import _one, batch_rollout, draw
 from jaxsmc.sim.rollout import rollout
 
-__all__ = ["LOOPS", "Loop", "BENCH_METRICS", "FaultsInHorizon", "WithoutSensorNoise", "Plan",
-           "plan", "run", "machine", "format_table", "step_cost", "draw_batch", "check",
-           "divergence", "matmul_flops", "horizon_sweep", "rules_sweep", "cpu_xla_flags",
-           "chunked_batch_rollout"]
+__all__ = [
+    "LOOPS",
+    "Loop",
+    "BENCH_METRICS",
+    "FaultsInHorizon",
+    "WithoutSensorNoise",
+    "Plan",
+    "plan",
+    "run",
+    "machine",
+    "format_table",
+    "step_cost",
+    "draw_batch",
+    "check",
+    "divergence",
+    "matmul_flops",
+    "horizon_sweep",
+    "rules_sweep",
+    "cpu_xla_flags",
+    "chunked_batch_rollout",
+]
 
 REF_IMPLS = ("numpy_loop", "numpy_vectorized", "numba")
 REF_N = 8192  # the size the ratios are quoted at
@@ -72,8 +89,9 @@ class FaultsInHorizon:
         full = self.sampler(key, sc.replace(t_final=self.t_full))
         f = full.params.faults
         onset = f.onset * (sc.t_final / self.t_full)
-        return full.replace(t_final=sc.t_final, params=full.params.replace(
-            faults=f.replace(onset=onset)))
+        return full.replace(
+            t_final=sc.t_final, params=full.params.replace(faults=f.replace(onset=onset))
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,12 +132,26 @@ class Loop:
 
 
 LOOPS = {
-    "lv": Loop("lv", "lv-multi-fault", "adaptive-sta", "jaxsmc.bench.reference_lv",
-               FaultsInHorizon, check_t=0.3, check_rtol=1e-7,
-               description="launch vehicle, adaptive-sta (paper A), RK4 1 ms, Monte-Carlo faults"),
-    "flexarm": Loop("flexarm", "flexarm-tracking", "asosmc", "jaxsmc.bench.reference_flexarm",
-                    WithoutSensorNoise, check_t=0.05, check_rtol=1e-8,
-                    description="two-link flexible arm, asosmc (paper D), RK4 1 ms"),
+    "lv": Loop(
+        "lv",
+        "lv-multi-fault",
+        "adaptive-sta",
+        "jaxsmc.bench.reference_lv",
+        FaultsInHorizon,
+        check_t=0.3,
+        check_rtol=1e-7,
+        description="launch vehicle, adaptive-sta (paper A), RK4 1 ms, Monte-Carlo faults",
+    ),
+    "flexarm": Loop(
+        "flexarm",
+        "flexarm-tracking",
+        "asosmc",
+        "jaxsmc.bench.reference_flexarm",
+        WithoutSensorNoise,
+        check_t=0.05,
+        check_rtol=1e-8,
+        description="two-link flexible arm, asosmc (paper D), RK4 1 ms",
+    ),
 }
 
 
@@ -157,19 +189,23 @@ def step_cost(batch, metrics=None) -> dict:
     n = int(np.shape(batch.x0)[0])
     kc = batch.steps_per_control
     closed = jax.make_jaxpr(jax.vmap(lambda s: rollout(s, metrics=metrics)))(batch)
-    periods = [e for e in _scans(closed.jaxpr)
-               if (inner := _scans(e.params["jaxpr"].jaxpr))
-               and all(i.params["length"] == kc and not _scans(i.params["jaxpr"].jaxpr)
-                       for i in inner)]
+    periods = [
+        e
+        for e in _scans(closed.jaxpr)
+        if (inner := _scans(e.params["jaxpr"].jaxpr))
+        and all(i.params["length"] == kc and not _scans(i.params["jaxpr"].jaxpr) for i in inner)
+    ]
     if not periods:
         raise RuntimeError("no control-period scan found in the rollout")
     body = periods[0].params["jaxpr"]
     args = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in body.in_avals]
     ca = jax.jit(jcore.jaxpr_as_fun(body)).lower(*args).compile().cost_analysis()
     ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-    return {"flops": ca.get("flops", 0.0) / n / kc,
-            "transcendentals": ca.get("transcendentals", 0.0) / n / kc,
-            "bytes_accessed": ca.get("bytes accessed", 0.0) / n / kc}
+    return {
+        "flops": ca.get("flops", 0.0) / n / kc,
+        "transcendentals": ca.get("transcendentals", 0.0) / n / kc,
+        "bytes_accessed": ca.get("bytes accessed", 0.0) / n / kc,
+    }
 
 
 def matmul_flops(size: int | None = None, repeats: int = 3) -> dict:
@@ -224,12 +260,17 @@ def check(loop: Loop, n: int = 8, impls=REF_IMPLS, n_loop: int = 2) -> dict:
         m = got["fail_step"].shape[0]
         dev = max(_rel_dev(got[k], jx[k][:m]) for k in ref.METRIC_KEYS)
         same_fail = bool(np.array_equal(got["fail_step"], jfail[:m]))
-        out[impl] = {"max_rel": dev, "rtol": loop.check_rtol,
-                     "ok": bool(dev <= loop.check_rtol and same_fail), "samples": m,
-                     "horizon_s": loop.check_t}
+        out[impl] = {
+            "max_rel": dev,
+            "rtol": loop.check_rtol,
+            "ok": bool(dev <= loop.check_rtol and same_fail),
+            "samples": m,
+            "horizon_s": loop.check_t,
+        }
     iae32 = np.asarray(res32.metrics["iae"], np.float64)
-    out["jaxsmc_float32"] = {"max_dev_over_max_iae": float(np.max(np.abs(iae32 - jx["iae"]))
-                                                           / np.max(np.abs(jx["iae"])))}
+    out["jaxsmc_float32"] = {
+        "max_dev_over_max_iae": float(np.max(np.abs(iae32 - jx["iae"])) / np.max(np.abs(jx["iae"])))
+    }
     return out
 
 
@@ -248,8 +289,13 @@ def divergence(loop: Loop, horizons=(0.05, 0.1, 0.2, 0.5), n: int = 8) -> list[d
             a = run1(b).metrics["iae"]
             bumped = run1(b.replace(x0=b.x0 * (1.0 + 1e-15))).metrics["iae"]
             got = ref.run_numba(ref.problem(b))["iae"] if _ref_fn(ref, "numba") else None
-        rows.append({"horizon_s": t, "numba_vs_jaxsmc": None if got is None else _rel_dev(got, a),
-                     "x0_bump_1e-15": _rel_dev(bumped, a)})
+        rows.append(
+            {
+                "horizon_s": t,
+                "numba_vs_jaxsmc": None if got is None else _rel_dev(got, a),
+                "x0_bump_1e-15": _rel_dev(bumped, a),
+            }
+        )
     return rows
 
 
@@ -294,8 +340,13 @@ def chunked_batch_rollout(sc, sampler, key, indices, metrics, chunk, mesh=None):
     if mesh is None:
         return _chunked(sc, sampler, key, indices, metrics, chunk)
     spec = PartitionSpec("batch")
-    return jax.shard_map(lambda i: _chunked(sc, sampler, key, i, metrics, chunk), mesh=mesh,
-                         in_specs=spec, out_specs=spec, check_vma=False)(indices)
+    return jax.shard_map(
+        lambda i: _chunked(sc, sampler, key, i, metrics, chunk),
+        mesh=mesh,
+        in_specs=spec,
+        out_specs=spec,
+        check_vma=False,
+    )(indices)
 
 
 def _task_jaxsmc(spec: dict) -> dict:
@@ -321,13 +372,25 @@ def _task_jaxsmc(spec: dict) -> dict:
     compiled = lowered.compile()
     t2 = time.perf_counter()
     mem = compiled.memory_analysis()
-    out = {"n": n, "chunk": spec.get("chunk"), "t_final": t_final, "n_steps": sc.n_steps,
-           "dtype": str(np.dtype(dtype)), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-           "devices": nd, "backend": jax.default_backend(), "lower_s": t1 - t0,
-           "compile_s": t2 - t0, "xla_compile_s": t2 - t1, "rss_base_mb": base_rss,
-           "xla_temp_mb": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
-           "xla_args_out_mb": (getattr(mem, "argument_size_in_bytes", 0)
-                               + getattr(mem, "output_size_in_bytes", 0)) / 2**20}
+    out = {
+        "n": n,
+        "chunk": spec.get("chunk"),
+        "t_final": t_final,
+        "n_steps": sc.n_steps,
+        "dtype": str(np.dtype(dtype)),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "devices": nd,
+        "backend": jax.default_backend(),
+        "lower_s": t1 - t0,
+        "compile_s": t2 - t0,
+        "xla_compile_s": t2 - t1,
+        "rss_base_mb": base_rss,
+        "xla_temp_mb": getattr(mem, "temp_size_in_bytes", 0) / 2**20,
+        "xla_args_out_mb": (
+            getattr(mem, "argument_size_in_bytes", 0) + getattr(mem, "output_size_in_bytes", 0)
+        )
+        / 2**20,
+    }
     if spec.get("max_wait_s") is not None:
         # Memory at a long horizon: buffers are allocated at launch, so sample the peak RSS while
         # the run is in flight instead of waiting for it to finish.
@@ -340,8 +403,12 @@ def _task_jaxsmc(spec: dict) -> dict:
         return out
     jax.block_until_ready(compiled(sc, key, idx))  # warm-up (first execution allocates)
     runs = _timed(lambda: jax.block_until_ready(compiled(sc, key, idx)), int(spec["repeats"]))
-    out.update(run_s=runs, run_s_median=statistics.median(runs),
-               throughput=n * sc.n_steps / statistics.median(runs), peak_rss_mb=_rss_mb())
+    out.update(
+        run_s=runs,
+        run_s_median=statistics.median(runs),
+        throughput=n * sc.n_steps / statistics.median(runs),
+        peak_rss_mb=_rss_mb(),
+    )
     if jax.default_backend() != "cpu":
         stats = jax.local_devices()[0].memory_stats() or {}
         out["device_peak_mb"] = stats.get("peak_bytes_in_use", 0) / 2**20
@@ -372,8 +439,9 @@ def _task_references(spec: dict) -> dict:
         out["timing"][impl] = _time_reference(loop, ref, fn, n, t_final, dtype, spec["repeats"])
         for n2, t2 in by_n.get(impl, ()):
             if n2 != n:
-                out.setdefault("timing_by_n", {}).setdefault(impl, {})[str(n2)] = (
-                    _time_reference(loop, ref, fn, n2, t2, dtype, min(3, spec["repeats"])))
+                out.setdefault("timing_by_n", {}).setdefault(impl, {})[str(n2)] = _time_reference(
+                    loop, ref, fn, n2, t2, dtype, min(3, spec["repeats"])
+                )
     out["peak_rss_mb"] = _rss_mb()
     return out
 
@@ -382,9 +450,15 @@ def _time_reference(loop, ref, fn, n, t_final, dtype, repeats) -> dict:
     sc, sampler = loop.build(t_final)
     prob = ref.problem(draw_batch(sc.astype(jnp.float32), sampler, n)).astype(dtype)
     runs = _timed(lambda: fn(prob), int(repeats))
-    return {"n": n, "t_final": t_final, "n_steps": prob.n_steps, "dtype": dtype, "run_s": runs,
-            "run_s_median": statistics.median(runs),
-            "throughput": n * prob.n_steps / statistics.median(runs)}
+    return {
+        "n": n,
+        "t_final": t_final,
+        "n_steps": prob.n_steps,
+        "dtype": dtype,
+        "run_s": runs,
+        "run_s_median": statistics.median(runs),
+        "throughput": n * prob.n_steps / statistics.median(runs),
+    }
 
 
 _TASKS = {"jaxsmc": _task_jaxsmc, "references": _task_references}
@@ -401,8 +475,9 @@ def cpu_xla_flags(devices: int) -> str:
     return " ".join(flags)
 
 
-def _child_env(task: str, devices: int | None, x64: bool = False,
-               xla_flags: str | None = None) -> dict:
+def _child_env(
+    task: str, devices: int | None, x64: bool = False, xla_flags: str | None = None
+) -> dict:
     env = dict(os.environ)
     if task == "jaxsmc":
         flags = xla_flags if xla_flags is not None else cpu_xla_flags(devices or 1)
@@ -416,12 +491,22 @@ def _child_env(task: str, devices: int | None, x64: bool = False,
     return env
 
 
-def _spawn(task: str, spec: dict, devices: int | None, timeout: float = 1200.0,
-           xla_flags: str | None = None) -> dict:
+def _spawn(
+    task: str,
+    spec: dict,
+    devices: int | None,
+    timeout: float = 1200.0,
+    xla_flags: str | None = None,
+) -> dict:
     """Run one measurement in a child process; ``xla_flags`` replaces ``cpu_xla_flags``."""
     env = _child_env(task, devices, bool(spec.get("float64")), xla_flags)
-    cmd = [sys.executable, "-m", "jaxsmc.bench.harness", "--child",
-           json.dumps({**spec, "task": task})]
+    cmd = [
+        sys.executable,
+        "-m",
+        "jaxsmc.bench.harness",
+        "--child",
+        json.dumps({**spec, "task": task}),
+    ]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     if r.returncode != 0 or not lines:
@@ -471,29 +556,55 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
     devices = _cores() if devices is None else devices
     if gpu:
         ns = (1, 1024, 8192, 65536, 262144, 1048576)
-        return Plan(ns={"lv": ns, "flexarm": ns}, sample_steps=2e8, min_steps=200,
-                    max_steps=20000, ref_sizes=_ref_sizes(False), repeats=5,
-                    float64_n={"lv": 65536, "flexarm": 65536},
-                    devices=1, gpu=True, chunk=None)
+        return Plan(
+            ns={"lv": ns, "flexarm": ns},
+            sample_steps=2e8,
+            min_steps=200,
+            max_steps=20000,
+            ref_sizes=_ref_sizes(False),
+            repeats=5,
+            float64_n={"lv": 65536, "flexarm": 65536},
+            devices=1,
+            gpu=True,
+            chunk=None,
+        )
     if quick:
-        return Plan(ns={"lv": (64, 8192, 65536), "flexarm": (8192,)}, sample_steps=1.5e6,
-                    min_steps=100, max_steps=2000, ref_sizes=_ref_sizes(True), repeats=3,
-                    float64_n={"lv": REF_N}, devices=devices, chunk=1024, chunk_from=65536)
+        return Plan(
+            ns={"lv": (64, 8192, 65536), "flexarm": (8192,)},
+            sample_steps=1.5e6,
+            min_steps=100,
+            max_steps=2000,
+            ref_sizes=_ref_sizes(True),
+            repeats=3,
+            float64_n={"lv": REF_N},
+            devices=devices,
+            chunk=1024,
+            chunk_from=65536,
+        )
     ns = (1, 64, 1024, 8192, 65536)
     sweep = tuple((n, float(np.clip(round(2e6 / n) * 1e-3, 0.03, 0.5))) for n in ns[1:])
-    return Plan(ns={"lv": ns, "flexarm": ns}, sample_steps=6e6, min_steps=200, max_steps=10000,
-                ref_sizes=_ref_sizes(False), repeats=5,
-                float64_n={"lv": REF_N, "flexarm": REF_N}, devices=devices,
-                ref_by_n={"numpy_vectorized": sweep, "numba": sweep})
+    return Plan(
+        ns={"lv": ns, "flexarm": ns},
+        sample_steps=6e6,
+        min_steps=200,
+        max_steps=10000,
+        ref_sizes=_ref_sizes(False),
+        repeats=5,
+        float64_n={"lv": REF_N, "flexarm": REF_N},
+        devices=devices,
+        ref_by_n={"numpy_vectorized": sweep, "numba": sweep},
+    )
 
 
 def _ref_sizes(quick: bool) -> dict:
     """(N, horizon s, dtype) per reference. The per-sample loop runs a few samples and is quoted
     per sample-step (its cost is linear in N); NumPy vectorised is timed in float32, where NumPy's
     sin/cos are SIMD (its float64 ones are scalar on this build, ~20× slower)."""
-    return {"numpy_loop": (2, 0.1 if quick else 0.2, "float64"),
-            "numpy_vectorized": (REF_N, 0.03 if quick else 0.1, "float32"),
-            "numba": (REF_N, 0.1 if quick else 0.5, "float64")}
+    return {
+        "numpy_loop": (2, 0.1 if quick else 0.2, "float64"),
+        "numpy_vectorized": (REF_N, 0.03 if quick else 0.1, "float32"),
+        "numba": (REF_N, 0.1 if quick else 0.5, "float64"),
+    }
 
 
 def _steps_for(p: Plan, n: int) -> int:
@@ -523,10 +634,18 @@ def machine() -> dict:
         numba_version = numba.__version__
     except ImportError:
         numba_version = None
-    return {"cpu": cpu, "cores": _cores(), "memory_gb": mem_gb, "platform": platform.platform(),
-            "python": platform.python_version(), "jax": jax.__version__,
-            "numpy": np.__version__, "numba": numba_version,
-            "devices": [str(d) for d in jax.devices()], "load_average": list(os.getloadavg())}
+    return {
+        "cpu": cpu,
+        "cores": _cores(),
+        "memory_gb": mem_gb,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "numba": numba_version,
+        "devices": [str(d) for d in jax.devices()],
+        "load_average": list(os.getloadavg()),
+    }
 
 
 def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
@@ -536,62 +655,112 @@ def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
     out = {"machine": machine(), "plan": dataclasses.asdict(p), "loops": {}}
     for name in loops:
         loop = LOOPS[name]
-        res = {"description": loop.description, "scenario": loop.scenario,
-               "controller": loop.controller, "jaxsmc": {}}
+        res = {
+            "description": loop.description,
+            "scenario": loop.scenario,
+            "controller": loop.controller,
+            "jaxsmc": {},
+        }
         for n in p.ns[name]:
             steps = _steps_for(p, n)
-            spec = {"loop": name, "n": n, "t_final": steps * 1e-3, "repeats": p.repeats,
-                    "cost": n == REF_N, "matmul": n == REF_N}
+            spec = {
+                "loop": name,
+                "n": n,
+                "t_final": steps * 1e-3,
+                "repeats": p.repeats,
+                "cost": n == REF_N,
+                "matmul": n == REF_N,
+            }
             progress(f"[bench] {name}: jaxsmc N={n} ({steps} steps)")
             res["jaxsmc"][str(n)] = _spawn("jaxsmc", spec, p.devices)
             if p.chunk and n > p.chunk and n >= p.chunk_from:
                 progress(f"[bench] {name}: jaxsmc N={n} in chunks of {p.chunk} (proposed)")
                 res.setdefault("jaxsmc_chunked", {})[str(n)] = _spawn(
-                    "jaxsmc", {**spec, "chunk": p.chunk, "cost": False, "matmul": False},
-                    p.devices)
+                    "jaxsmc", {**spec, "chunk": p.chunk, "cost": False, "matmul": False}, p.devices
+                )
         n64 = p.float64_n.get(name)
         if n64:
             steps = _steps_for(p, n64)
             progress(f"[bench] {name}: jaxsmc float64 N={n64}")
-            res["jaxsmc_float64"] = _spawn("jaxsmc", {"loop": name, "n": n64,
-                                                      "t_final": steps * 1e-3,
-                                                      "repeats": p.repeats, "float64": True},
-                                           p.devices)
+            res["jaxsmc_float64"] = _spawn(
+                "jaxsmc",
+                {
+                    "loop": name,
+                    "n": n64,
+                    "t_final": steps * 1e-3,
+                    "repeats": p.repeats,
+                    "float64": True,
+                },
+                p.devices,
+            )
         if p.references:
             progress(f"[bench] {name}: references (check, then time)")
-            res["references"] = _spawn("references", {"loop": name, "impls": list(REF_IMPLS),
-                                                      "sizes": p.ref_sizes,
-                                                      "by_n": p.ref_by_n,
-                                                      "repeats": p.repeats}, None)
+            res["references"] = _spawn(
+                "references",
+                {
+                    "loop": name,
+                    "impls": list(REF_IMPLS),
+                    "sizes": p.ref_sizes,
+                    "by_n": p.ref_by_n,
+                    "repeats": p.repeats,
+                },
+                None,
+            )
         out["loops"][name] = _summarise(res)
     out["machine"]["load_average_end"] = list(os.getloadavg())
     return out
 
 
-def horizon_sweep(loop: str, n: int, horizons, devices: int | None = None,
-                  max_wait_s: float = 20.0, progress=print) -> list[dict]:
+def horizon_sweep(
+    loop: str,
+    n: int,
+    horizons,
+    devices: int | None = None,
+    max_wait_s: float = 20.0,
+    progress=print,
+) -> list[dict]:
     """Compile time and peak memory against the horizon at ``n`` samples (one child each; a run
     still going after ``max_wait_s`` has its RSS sampled in flight: buffers exist from launch)."""
     devices = _cores() if devices is None else devices
     rows = []
     for t in horizons:
         progress(f"[bench] {loop}: memory at N={n}, horizon {t:g} s")
-        rows.append(_spawn("jaxsmc", {"loop": loop, "n": n, "t_final": float(t), "repeats": 1,
-                                      "max_wait_s": max_wait_s}, devices))
+        rows.append(
+            _spawn(
+                "jaxsmc",
+                {"loop": loop, "n": n, "t_final": float(t), "repeats": 1, "max_wait_s": max_wait_s},
+                devices,
+            )
+        )
     return rows
 
 
-def rules_sweep(n: int, rules, t_final: float, repeats: int = 3, devices: int | None = None,
-                progress=print) -> list[dict]:
+def rules_sweep(
+    n: int, rules, t_final: float, repeats: int = 3, devices: int | None = None, progress=print
+) -> list[dict]:
     """Launch-vehicle throughput, compile time and cost per sample-step against the fuzzy rule
     count m of ``adaptive-sta``."""
     devices = _cores() if devices is None else devices
     rows = []
     for m in rules:
         progress(f"[bench] lv: {m} fuzzy rules, N={n}")
-        rows.append({"rules": m, **_spawn("jaxsmc", {"loop": "lv", "n": n, "t_final": t_final,
-                                                     "repeats": repeats, "rules": m,
-                                                     "cost": True}, devices)})
+        rows.append(
+            {
+                "rules": m,
+                **_spawn(
+                    "jaxsmc",
+                    {
+                        "loop": "lv",
+                        "n": n,
+                        "t_final": t_final,
+                        "repeats": repeats,
+                        "rules": m,
+                        "cost": True,
+                    },
+                    devices,
+                ),
+            }
+        )
     return rows
 
 
@@ -614,10 +783,15 @@ def _summarise(res: dict) -> dict:
     roofline = None
     if "cost" in head and "matmul" in head:
         roofline = head["cost"]["flops"] * head["throughput"] / head["matmul"]["flops_per_s"]
-    return {**res, "throughput": thr, "throughput_by_n": by_n, "ratios": ratios,
-            "roofline_fraction": roofline,
-            "compile_s": {n: r["compile_s"] for n, r in jx.items()},
-            "peak_rss_mb": {n: r["peak_rss_mb"] for n, r in jx.items()}}
+    return {
+        **res,
+        "throughput": thr,
+        "throughput_by_n": by_n,
+        "ratios": ratios,
+        "roofline_fraction": roofline,
+        "compile_s": {n: r["compile_s"] for n, r in jx.items()},
+        "peak_rss_mb": {n: r["peak_rss_mb"] for n, r in jx.items()},
+    }
 
 
 def format_table(results: dict) -> str:
@@ -627,32 +801,42 @@ def format_table(results: dict) -> str:
         lines.append(f"{name}: {r['description']}")
         lines.append(f"  {'N':>8} {'sample-steps/s':>15} {'compile s':>10} {'peak RSS MB':>12}")
         for n, v in r["throughput"]["jaxsmc"].items():
-            lines.append(f"  {n:>8} {v:15.3g} {r['compile_s'][n]:10.1f} "
-                         f"{r['peak_rss_mb'][n]:12.0f}")
+            lines.append(
+                f"  {n:>8} {v:15.3g} {r['compile_s'][n]:10.1f} {r['peak_rss_mb'][n]:12.0f}"
+            )
         for n, v in r["throughput"].get("jaxsmc_chunked", {}).items():
-            lines.append(f"  {n:>8} {v:15.3g}  (chunks of {r['jaxsmc_chunked'][n]['chunk']}, "
-                         "proposed)")
+            lines.append(
+                f"  {n:>8} {v:15.3g}  (chunks of {r['jaxsmc_chunked'][n]['chunk']}, proposed)"
+            )
         for impl in REF_IMPLS:
             if impl in r["throughput"]:
                 t = r["references"]["timing"][impl]
-                lines.append(f"  {impl:>17} N={t['n']:<6} {r['throughput'][impl]:10.3g} "
-                             f"sample-steps/s   jaxsmc@{REF_N} is {r['ratios'].get(impl, 0):.3g}x")
+                lines.append(
+                    f"  {impl:>17} N={t['n']:<6} {r['throughput'][impl]:10.3g} "
+                    f"sample-steps/s   jaxsmc@{REF_N} is {r['ratios'].get(impl, 0):.3g}x"
+                )
         for impl, c in r.get("references", {}).get("check", {}).items():
             if "max_rel" in c:
-                lines.append(f"  check {impl}: max rel dev {c['max_rel']:.1e} "
-                             f"(tol {c['rtol']:.0e}) {'ok' if c['ok'] else 'FAILED'}")
+                lines.append(
+                    f"  check {impl}: max rel dev {c['max_rel']:.1e} "
+                    f"(tol {c['rtol']:.0e}) {'ok' if c['ok'] else 'FAILED'}"
+                )
         if r.get("roofline_fraction") is not None:
             head = r["jaxsmc"][str(REF_N)]
-            lines.append(f"  cost/sample-step: {head['cost']['flops']:.0f} flops, "
-                         f"{head['cost']['transcendentals']:.0f} transcendentals; matmul "
-                         f"{head['matmul']['flops_per_s'] / 1e9:.0f} GFLOP/s; roofline fraction "
-                         f"{100 * r['roofline_fraction']:.1f} %")
+            lines.append(
+                f"  cost/sample-step: {head['cost']['flops']:.0f} flops, "
+                f"{head['cost']['transcendentals']:.0f} transcendentals; matmul "
+                f"{head['matmul']['flops_per_s'] / 1e9:.0f} GFLOP/s; roofline fraction "
+                f"{100 * r['roofline_fraction']:.1f} %"
+            )
         if "jaxsmc_float64" in r:
             f64 = r["jaxsmc_float64"]
             lines.append(f"  float64 at N={f64['n']}: {f64['throughput']:.3g} sample-steps/s")
     m = results["machine"]
-    lines.append(f"machine: {m['cpu']}, {m['cores']} cores, jax {m['jax']}, load average "
-                 f"{m['load_average'][0]:.1f} -> {m.get('load_average_end', [0])[0]:.1f}")
+    lines.append(
+        f"machine: {m['cpu']}, {m['cores']} cores, jax {m['jax']}, load average "
+        f"{m['load_average'][0]:.1f} -> {m.get('load_average_end', [0])[0]:.1f}"
+    )
     return "\n".join(lines)
 
 

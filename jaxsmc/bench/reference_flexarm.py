@@ -54,21 +54,31 @@ class ArmProblem:
 
     def sample(self, i: int) -> ArmProblem:
         return dataclasses.replace(
-            self, p={k: v[..., i] for k, v in self.p.items()},
+            self,
+            p={k: v[..., i] for k, v in self.p.items()},
             m={k: v[..., 0] for k, v in self.m.items()},
             g={k: v[..., 0] for k, v in self.g.items()},
-            r={k: v[..., 0] for k, v in self.r.items()}, x0=self.x0[:, i])
+            r={k: v[..., 0] for k, v in self.r.items()},
+            x0=self.x0[:, i],
+        )
 
     def head(self, n: int) -> ArmProblem:
-        return dataclasses.replace(self, p={k: v[..., :n] for k, v in self.p.items()},
-                                   x0=self.x0[:, :n])
+        return dataclasses.replace(
+            self, p={k: v[..., :n] for k, v in self.p.items()}, x0=self.x0[:, :n]
+        )
 
     def astype(self, dtype) -> ArmProblem:
         def cast(d):
             return {k: v.astype(dtype) for k, v in d.items()}
 
-        return dataclasses.replace(self, p=cast(self.p), m=cast(self.m), g=cast(self.g),
-                                   r=cast(self.r), x0=self.x0.astype(dtype))
+        return dataclasses.replace(
+            self,
+            p=cast(self.p),
+            m=cast(self.m),
+            g=cast(self.g),
+            r=cast(self.r),
+            x0=self.x0.astype(dtype),
+        )
 
 
 def problem(batch) -> ArmProblem:
@@ -78,9 +88,16 @@ def problem(batch) -> ArmProblem:
     if batch.gains.estimate_init != "zero":
         raise ValueError("the flexarm reference starts the estimates at zero (the paper's choice)")
     m, g, r = (_shared(_first(t)) for t in (batch.model, batch.gains, batch.ref_params))
-    return ArmProblem(p=_batched(batch.params), m=m, g=g, r=r,
-                      x0=np.moveaxis(np.asarray(batch.x0, np.float64), 0, -1),
-                      dt=float(batch.dt), n_steps=batch.n_steps, kc=batch.steps_per_control)
+    return ArmProblem(
+        p=_batched(batch.params),
+        m=m,
+        g=g,
+        r=r,
+        x0=np.moveaxis(np.asarray(batch.x0, np.float64), 0, -1),
+        dt=float(batch.dt),
+        n_steps=batch.n_steps,
+        kc=batch.steps_per_control,
+    )
 
 
 # -- NumPy functions (leading axes the model's, optional trailing sample axis) -------------------
@@ -88,9 +105,18 @@ def _b(p):
     """b1..b10 of eqs. (7)-(12)."""
     inv12 = 1.0 / p["J11"] + 1.0 / p["J12"]
     inv22 = 1.0 / p["J21"] + 1.0 / p["J22"]
-    return [p["B11"] / p["J11"], p["Ks1"] / p["J11"], p["Ktg1"] / p["J11"], p["Ks1"] * inv12,
-            p["Ks2"] / p["J21"], p["Ktg2"] / p["J21"], p["B21"] / p["J21"], p["Ks2"] * inv22,
-            p["B22h"] / p["J21"], p["B22"] * inv22]
+    return [
+        p["B11"] / p["J11"],
+        p["Ks1"] / p["J11"],
+        p["Ktg1"] / p["J11"],
+        p["Ks1"] * inv12,
+        p["Ks2"] / p["J21"],
+        p["Ktg2"] / p["J21"],
+        p["B21"] / p["J21"],
+        p["Ks2"] * inv22,
+        p["B22h"] / p["J21"],
+        p["B22"] * inv22,
+    ]
 
 
 def _dynamics(t, x, u, p):
@@ -98,8 +124,18 @@ def _dynamics(t, x, u, p):
     i = u + p["dist_amp"] * np.sin(p["dist_freq"] * t + p["dist_phase"])
     acc1 = -b1 * x[2] + b2 * x[1] + b3 * i[0]
     acc2 = -b7 * x[6] + b5 * x[5] + b9 * x[7] + b6 * i[1]
-    return np.stack([x[2], x[3], acc1, b1 * x[2] - b4 * x[1] - b3 * i[0],
-                     x[6], x[7], acc2, b7 * x[6] - b8 * x[5] - b10 * x[7] - b6 * i[1]])
+    return np.stack(
+        [
+            x[2],
+            x[3],
+            acc1,
+            b1 * x[2] - b4 * x[1] - b3 * i[0],
+            x[6],
+            x[7],
+            acc2,
+            b7 * x[6] - b8 * x[5] - b10 * x[7] - b6 * i[1],
+        ]
+    )
 
 
 def _rk4(t, x, u, p, dt):
@@ -134,29 +170,47 @@ def _control(t, y, z, bhat, m, g, r, dtc):
     s4 = y[7] + g["c4"] * y[5]
     s11 = g["a11"] * s1 + g["a12"] * s2
     s12 = g["a21"] * s3 + g["a22"] * s4
-    f1 = ((g["a11"] * b2 - g["a12"] * b4) * y[1] + ((g["a12"] - g["a11"]) * b1 + g["a11"] * g["c1"])
-          * y[2] + g["a12"] * g["c2"] * y[3] - g["a11"] * (ad[0] + g["c1"] * vd[0]))
-    f2 = ((g["a21"] * b5 - g["a22"] * b8) * y[5] + ((g["a22"] - g["a21"]) * b7 + g["a21"] * g["c3"])
-          * y[6] + (g["a21"] * b9 - g["a22"] * b10 + g["a22"] * g["c4"]) * y[7]
-          - g["a21"] * (ad[1] + g["c3"] * vd[1]))
+    f1 = (
+        (g["a11"] * b2 - g["a12"] * b4) * y[1]
+        + ((g["a12"] - g["a11"]) * b1 + g["a11"] * g["c1"]) * y[2]
+        + g["a12"] * g["c2"] * y[3]
+        - g["a11"] * (ad[0] + g["c1"] * vd[0])
+    )
+    f2 = (
+        (g["a21"] * b5 - g["a22"] * b8) * y[5]
+        + ((g["a22"] - g["a21"]) * b7 + g["a21"] * g["c3"]) * y[6]
+        + (g["a21"] * b9 - g["a22"] * b10 + g["a22"] * g["c4"]) * y[7]
+        - g["a21"] * (ad[1] + g["c3"] * vd[1])
+    )
     p1 = (g["a11"] - g["a12"]) * b3
     p2 = (g["a21"] - g["a22"]) * b6
     sg1, sg2 = np.sign(s11), np.sign(s12)
     v1 = g["k11"] * np.sqrt(np.abs(s11)) * sg1 + g["k12"] * z[0]
     v2 = g["k21"] * np.sqrt(np.abs(s12)) * sg2 + g["k22"] * z[1]
     u = np.stack([-(f1 + v1) / p1, -(f2 + v2) / p2])
-    rates = np.stack([s11 * y[2] * (g["a12"] - g["a11"]), s11 * y[1] * g["a11"],
-                      -s11 * y[1] * g["a12"], s12 * y[5] * g["a21"],
-                      s12 * y[6] * (g["a22"] - g["a21"]), -s12 * y[5] * g["a22"],
-                      s12 * y[7] * g["a21"], -s12 * y[7] * g["a22"]])
+    rates = np.stack(
+        [
+            s11 * y[2] * (g["a12"] - g["a11"]),
+            s11 * y[1] * g["a11"],
+            -s11 * y[1] * g["a12"],
+            s12 * y[5] * g["a21"],
+            s12 * y[6] * (g["a22"] - g["a21"]),
+            -s12 * y[5] * g["a22"],
+            s12 * y[7] * g["a21"],
+            -s12 * y[7] * g["a22"],
+        ]
+    )
     return u, z + dtc * np.stack([sg1, sg2]), bhat + dtc * (g["gamma"] * rates)
 
 
 def _ok(x):
     ang = np.stack([x[0], x[4]])
     defl = np.stack([x[1], x[5]])
-    return (np.all(np.isfinite(x), axis=0) & np.all(np.abs(ang) < ANGLE_BOUND, axis=0)
-            & np.all(np.abs(defl) < DEFLECTION_BOUND, axis=0))
+    return (
+        np.all(np.isfinite(x), axis=0)
+        & np.all(np.abs(ang) < ANGLE_BOUND, axis=0)
+        & np.all(np.abs(defl) < DEFLECTION_BOUND, axis=0)
+    )
 
 
 def _loop_one(prob: ArmProblem) -> dict:
@@ -210,9 +264,13 @@ def run_vectorized(prob: ArmProblem) -> dict:
             u, z, bhat = (np.where(alive, a, b) for a, b in ((u_new, u), (z_new, z), (b_new, bhat)))
         e = _error(x, _reference(t, r)[0])
         a = np.abs(e)
-        new = {"iae": acc["iae"] + a * dt, "ise": acc["ise"] + e * e * dt,
-               "itae": acc["itae"] + t * (a * dt), "itse": acc["itse"] + t * (e * e * dt),
-               "peak": np.maximum(acc["peak"], a)}
+        new = {
+            "iae": acc["iae"] + a * dt,
+            "ise": acc["ise"] + e * e * dt,
+            "itae": acc["itae"] + t * (a * dt),
+            "itse": acc["itse"] + t * (e * e * dt),
+            "peak": np.maximum(acc["peak"], a),
+        }
         acc = {k2: np.where(alive, new[k2], acc[k2]) for k2 in acc}
         x_new = _rk4(t, x, u, p, dt)
         ok = _ok(x_new)
@@ -223,12 +281,17 @@ def run_vectorized(prob: ArmProblem) -> dict:
 
 # -- Numba --------------------------------------------------------------------------------------
 def _pack(prob: ArmProblem):
-    per = np.concatenate([prob.p[k][None] for k in _PHYS]
-                         + [prob.p[k] for k in ("dist_amp", "dist_freq", "dist_phase")]
-                         + [prob.x0], axis=0)
-    shared = np.concatenate([np.ravel(prob.m[k]) for k in _PHYS]
-                            + [np.ravel(prob.g[k]) for k in _GAINS + ("gamma",)]
-                            + [np.ravel(prob.r[k]) for k in ("amp", "omega")])
+    per = np.concatenate(
+        [prob.p[k][None] for k in _PHYS]
+        + [prob.p[k] for k in ("dist_amp", "dist_freq", "dist_phase")]
+        + [prob.x0],
+        axis=0,
+    )
+    shared = np.concatenate(
+        [np.ravel(prob.m[k]) for k in _PHYS]
+        + [np.ravel(prob.g[k]) for k in _GAINS + ("gamma",)]
+        + [np.ravel(prob.r[k]) for k in ("amp", "omega")]
+    )
     return np.ascontiguousarray(per.T, np.float64), shared.astype(np.float64)
 
 
@@ -272,7 +335,7 @@ def _numba_kernel():
 
     @njit
     def sample(P, sh, n_steps, dt, kc, res, fail):
-        x = P[X0:X0 + 8].copy()
+        x = P[X0 : X0 + 8].copy()
         xs, xn = np.empty(8), np.empty(8)
         k1, k2, k3, k4 = np.empty(8), np.empty(8), np.empty(8), np.empty(8)
         b = np.empty(10)
@@ -304,10 +367,18 @@ def _numba_kernel():
                 s4 = x[7] + c4 * x[5]
                 s11 = a11 * s1 + a12 * s2
                 s12 = a21 * s3 + a22 * s4
-                f1 = ((a11 * bm[1] - a12 * bm[3]) * x[1] + ((a12 - a11) * bm[0] + a11 * c1) * x[2]
-                      + a12 * c2 * x[3] - a11 * (ad0 + c1 * vd0))
-                f2 = ((a21 * bm[4] - a22 * bm[7]) * x[5] + ((a22 - a21) * bm[6] + a21 * c3) * x[6]
-                      + (a21 * bm[8] - a22 * bm[9] + a22 * c4) * x[7] - a21 * (ad1 + c3 * vd1))
+                f1 = (
+                    (a11 * bm[1] - a12 * bm[3]) * x[1]
+                    + ((a12 - a11) * bm[0] + a11 * c1) * x[2]
+                    + a12 * c2 * x[3]
+                    - a11 * (ad0 + c1 * vd0)
+                )
+                f2 = (
+                    (a21 * bm[4] - a22 * bm[7]) * x[5]
+                    + ((a22 - a21) * bm[6] + a21 * c3) * x[6]
+                    + (a21 * bm[8] - a22 * bm[9] + a22 * c4) * x[7]
+                    - a21 * (ad1 + c3 * vd1)
+                )
                 sg1, sg2 = np.sign(s11), np.sign(s12)
                 u[0] = -(f1 + k11 * np.sqrt(abs(s11)) * sg1 + k12 * z0) / ((a11 - a12) * bm[2])
                 u[1] = -(f2 + k21 * np.sqrt(abs(s12)) * sg2 + k22 * z1) / ((a21 - a22) * bm[5])
@@ -358,7 +429,7 @@ def _numba_kernel():
     @nb.njit(parallel=True, fastmath=fm, cache=False)
     def run(per, sh, n_steps, dt, kc, res, fail):
         for i in prange(per.shape[0]):
-            sample(per[i], sh, n_steps, dt, kc, res[i], fail[i:i + 1])
+            sample(per[i], sh, n_steps, dt, kc, res[i], fail[i : i + 1])
 
     return run
 

@@ -73,20 +73,32 @@ class LVProblem:
     def sample(self, i: int) -> LVProblem:
         """Sample ``i`` alone, its arrays without the trailing sample axis."""
         return dataclasses.replace(
-            self, p={k: v[..., i] for k, v in self.p.items()},
+            self,
+            p={k: v[..., i] for k, v in self.p.items()},
             m={k: v[..., 0] for k, v in self.m.items()},
             g={k: v if k == "centres" else v[..., 0] for k, v in self.g.items()},
-            r={k: v[..., 0] for k, v in self.r.items()}, x0=self.x0[:, i])
+            r={k: v[..., 0] for k, v in self.r.items()},
+            x0=self.x0[:, i],
+        )
 
     def astype(self, dtype) -> LVProblem:
         """Every floating array cast to ``dtype`` (NumPy's float64 sin/cos are scalar code on
         some builds, its float32 ones SIMD: the vectorised reference is timed in both)."""
-        def cast(d):
-            return {k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) else v
-                    for k, v in d.items()}
 
-        return dataclasses.replace(self, p=cast(self.p), m=cast(self.m), g=cast(self.g),
-                                   r=cast(self.r), x0=self.x0.astype(dtype))
+        def cast(d):
+            return {
+                k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) else v
+                for k, v in d.items()
+            }
+
+        return dataclasses.replace(
+            self,
+            p=cast(self.p),
+            m=cast(self.m),
+            g=cast(self.g),
+            r=cast(self.r),
+            x0=self.x0.astype(dtype),
+        )
 
     @property
     def dtype(self):
@@ -94,8 +106,9 @@ class LVProblem:
 
     def head(self, n: int) -> LVProblem:
         """The first ``n`` samples."""
-        return dataclasses.replace(self, p={k: v[..., :n] for k, v in self.p.items()},
-                                   x0=self.x0[:, :n])
+        return dataclasses.replace(
+            self, p={k: v[..., :n] for k, v in self.p.items()}, x0=self.x0[:, :n]
+        )
 
 
 def _leaves(tree) -> dict:
@@ -137,9 +150,18 @@ def problem(batch, kc: int | None = None) -> LVProblem:
     p = _batched(batch.params)
     p["faults.kind"] = np.rint(p["faults.kind"]).astype(np.int64)
     d = batch.params.disturbance
-    return LVProblem(p=p, m=m, g=g, r=r, x0=np.moveaxis(np.asarray(batch.x0, np.float64), 0, -1),
-                     slosh=bool(d.slosh), aero=bool(d.aero), dt=float(batch.dt),
-                     n_steps=batch.n_steps, kc=batch.steps_per_control if kc is None else kc)
+    return LVProblem(
+        p=p,
+        m=m,
+        g=g,
+        r=r,
+        x0=np.moveaxis(np.asarray(batch.x0, np.float64), 0, -1),
+        slosh=bool(d.slosh),
+        aero=bool(d.aero),
+        dt=float(batch.dt),
+        n_steps=batch.n_steps,
+        kc=batch.steps_per_control if kc is None else kc,
+    )
 
 
 # -- NumPy functions on arrays with an optional trailing sample axis (the plant, eqs. (2)-(4)) --
@@ -164,8 +186,9 @@ def _zt(trig, v):
 
 def _zinv(trig, v):
     sphi, cphi, spsi, cpsi = trig
-    return np.stack([v[0] - spsi * v[2], cphi * v[1] + sphi * cpsi * v[2],
-                     -sphi * v[1] + cphi * cpsi * v[2]])
+    return np.stack(
+        [v[0] - spsi * v[2], cphi * v[1] + sphi * cpsi * v[2], -sphi * v[1] + cphi * cpsi * v[2]]
+    )
 
 
 def _zdot_omega(trig, w):
@@ -175,8 +198,9 @@ def _zdot_omega(trig, w):
     a = sphi * w[1] + cphi * w[2]
     b = cphi * w[1] - sphi * w[2]
     phi_dot = w[0] + tpsi * a
-    return np.stack([b * sec * sec * a + tpsi * phi_dot * b, -phi_dot * a,
-                     sec * (phi_dot * b + b * tpsi * a)])
+    return np.stack(
+        [b * sec * sec * a + tpsi * phi_dot * b, -phi_dot * a, sec * (phi_dot * b + b * tpsi * a)]
+    )
 
 
 def _gyro(w, j):
@@ -187,8 +211,10 @@ def _gyro(w, j):
 def _inertia(t, p):
     frac = 1.0 - p["inertia_rate"] * t
     above = frac > p["inertia_floor"]
-    return (p["inertia"] * np.where(above, frac, p["inertia_floor"]),
-            np.where(above, -p["inertia_rate"] * p["inertia"], 0.0))
+    return (
+        p["inertia"] * np.where(above, frac, p["inertia_floor"]),
+        np.where(above, -p["inertia_rate"] * p["inertia"], 0.0),
+    )
 
 
 def _effectiveness(p):
@@ -201,7 +227,8 @@ def _disturbance(t, p, slosh, aero):
     if slosh:
         w = p["slosh_freq"]
         out = out + np.exp(-p["slosh_damping"] * w * t) * (
-            p["slosh_sin"] * np.sin(w * t) + p["slosh_cos"] * np.cos(w * t))
+            p["slosh_sin"] * np.sin(w * t) + p["slosh_cos"] * np.cos(w * t)
+        )
     if aero:
         tau = (t - p["t_max_q"]) / p["q_width"]
         q = p["q_max"] * np.square(np.maximum(1.0 - tau * tau, 0.0))
@@ -231,8 +258,11 @@ def _reference(t, r):
     w = r["wn"]
     decay = np.exp(-w * t)
     step = r["command"] - r["start"]
-    return (r["start"] + step * (1.0 - (1.0 + w * t) * decay), step * (w * w * t * decay),
-            step * (w * w * (1.0 - w * t) * decay))
+    return (
+        r["start"] + step * (1.0 - (1.0 + w * t) * decay),
+        step * (w * w * t * decay),
+        step * (w * w * (1.0 - w * t) * decay),
+    )
 
 
 # -- the controller, eqs. (10), (14)-(20) ----------------------------------------------------------
@@ -246,8 +276,11 @@ def _terms(t, y, m, ref):
 
 def _basis(lam, g):
     """S(Λ) of eq. (10) as a softmax over the rules (axis 0)."""
-    d2 = np.sum(lam * lam, axis=0) - 2.0 * (g["centres"] @ lam) + g["csq"].reshape(
-        g["csq"].shape[:1] + (1,) * (lam.ndim - 1))
+    d2 = (
+        np.sum(lam * lam, axis=0)
+        - 2.0 * (g["centres"] @ lam)
+        + g["csq"].reshape(g["csq"].shape[:1] + (1,) * (lam.ndim - 1))
+    )
     z = -d2 / g["widths2"]
     e = np.exp(z - np.max(z, axis=0))
     return e / np.sum(e, axis=0)
@@ -264,12 +297,24 @@ def _control(t, y, cs, m, g, r):
     basis = _basis(lam, g)
     ss = np.sum(basis * basis, axis=0)
     sgn = np.sign(s)
-    v = (-g["lam"] * np.sqrt(np.abs(s)) * sgn + nu - g["c"] * e2 - f1 + ddx1d
-         - 0.5 * (s * p_hat * ss) - 0.5 * s - d_hat)
+    v = (
+        -g["lam"] * np.sqrt(np.abs(s)) * sgn
+        + nu
+        - g["c"] * e2
+        - f1
+        + ddx1d
+        - 0.5 * (s * p_hat * ss)
+        - 0.5 * s
+        - d_hat
+    )
     delta = _zinv(trig, v) / beta - theta_hat
-    return delta, (nu - g["alpha"] * sgn * g["dtc"], p_hat + g["gamma_p"] * (s * s * ss) * g["dtc"],
-                   theta_hat + g["gamma_theta"] * (beta * _zt(trig, s)) * g["dtc"],
-                   d_hat + g["gamma_d"] * s * g["dtc"], f1 + _z(trig, beta * delta))
+    return delta, (
+        nu - g["alpha"] * sgn * g["dtc"],
+        p_hat + g["gamma_p"] * (s * s * ss) * g["dtc"],
+        theta_hat + g["gamma_theta"] * (beta * _zt(trig, s)) * g["dtc"],
+        d_hat + g["gamma_d"] * s * g["dtc"],
+        f1 + _z(trig, beta * delta),
+    )
 
 
 def _actuate(t, delta, prev, p):
@@ -277,10 +322,12 @@ def _actuate(t, delta, prev, p):
     kind = np.where(t >= p["faults.onset"], p["faults.kind"], eng.NONE)
     eff = p["faults.efficiency"]
     rho = np.where(kind == eng.LOSS, eff, (kind != eng.FLOAT).astype(eff.dtype))
-    theta = np.where(kind == eng.BIAS, p["faults.bias"] + p["faults.amp"] * np.sin(
-        p["faults.freq"] * t + p["faults.phase"]), 0.0)
-    applied = np.where(kind == eng.STUCK, prev,
-                       rho * (_A_PINV.astype(delta.dtype) @ delta) + theta)
+    theta = np.where(
+        kind == eng.BIAS,
+        p["faults.bias"] + p["faults.amp"] * np.sin(p["faults.freq"] * t + p["faults.phase"]),
+        0.0,
+    )
+    applied = np.where(kind == eng.STUCK, prev, rho * (_A_PINV.astype(delta.dtype) @ delta) + theta)
     return _A.astype(delta.dtype) @ applied, applied
 
 
@@ -292,8 +339,11 @@ def _init(prob: LVProblem, x0):
 
 
 def _ok(x, p):
-    return (np.all(np.isfinite(x), axis=0) & (np.abs(x[1]) < p["psi_limit"])
-            & np.all(np.abs(x[3:]) < p["rate_bound"], axis=0))
+    return (
+        np.all(np.isfinite(x), axis=0)
+        & (np.abs(x[1]) < p["psi_limit"])
+        & np.all(np.abs(x[3:]) < p["rate_bound"], axis=0)
+    )
 
 
 def _with_dtc(prob):
@@ -355,9 +405,13 @@ def run_vectorized(prob: LVProblem) -> dict:
             u, eng_prev = np.where(alive, u_new, u), np.where(alive, eng_new, eng_prev)
         e = x[:3] - _reference(t, r)[0]
         a = np.abs(e)
-        new = {"iae": acc["iae"] + a * dt, "ise": acc["ise"] + e * e * dt,
-               "itae": acc["itae"] + t * (a * dt), "itse": acc["itse"] + t * (e * e * dt),
-               "peak": np.maximum(acc["peak"], a)}
+        new = {
+            "iae": acc["iae"] + a * dt,
+            "ise": acc["ise"] + e * e * dt,
+            "itae": acc["itae"] + t * (a * dt),
+            "itse": acc["itse"] + t * (e * e * dt),
+            "peak": np.maximum(acc["peak"], a),
+        }
         acc = {k2: np.where(alive, new[k2], acc[k2]) for k2 in acc}
         x_new = _rk4(t, x, u, p, dt, prob.slosh, prob.aero)
         ok = _ok(x_new, p)
@@ -368,13 +422,46 @@ def run_vectorized(prob: LVProblem) -> dict:
 
 # -- Numba --------------------------------------------------------------------------------------
 # Column layout of the per-sample parameter matrix the kernel reads.
-_SCALARS = ("r", "R", "thrust", "x_r", "x_z", "inertia_floor", "jdot_gain", "slosh_freq",
-            "slosh_damping", "q_max", "t_max_q", "q_width", "ref_area", "ref_length", "gust_freq",
-            "psi_limit", "rate_bound")
-_VEC3 = ("inertia", "inertia_rate", "amp", "freq", "phase", "slosh_sin", "slosh_cos", "cm",
-         "gust_sin", "gust_cos")
-_VEC8 = ("faults.kind", "faults.onset", "faults.bias", "faults.amp", "faults.freq",
-         "faults.phase", "faults.efficiency")
+_SCALARS = (
+    "r",
+    "R",
+    "thrust",
+    "x_r",
+    "x_z",
+    "inertia_floor",
+    "jdot_gain",
+    "slosh_freq",
+    "slosh_damping",
+    "q_max",
+    "t_max_q",
+    "q_width",
+    "ref_area",
+    "ref_length",
+    "gust_freq",
+    "psi_limit",
+    "rate_bound",
+)
+_VEC3 = (
+    "inertia",
+    "inertia_rate",
+    "amp",
+    "freq",
+    "phase",
+    "slosh_sin",
+    "slosh_cos",
+    "cm",
+    "gust_sin",
+    "gust_cos",
+)
+_VEC8 = (
+    "faults.kind",
+    "faults.onset",
+    "faults.bias",
+    "faults.amp",
+    "faults.freq",
+    "faults.phase",
+    "faults.efficiency",
+)
 _MODEL = ("r", "R", "thrust", "x_r", "x_z", "inertia_floor")
 _MODEL3 = ("inertia", "inertia_rate")
 _GAIN3 = ("c", "lam", "alpha", "gamma_p", "gamma_theta", "gamma_d")
@@ -385,12 +472,19 @@ def _pack(prob: LVProblem):
     cols = [prob.p[k][None] for k in _SCALARS] + [prob.p[k] for k in _VEC3]
     cols += [prob.p[k].astype(np.float64) for k in _VEC8] + [prob.x0]
     per = np.ascontiguousarray(np.concatenate(cols, axis=0).T)
-    shared = np.concatenate([np.ravel(prob.m[k]) for k in _MODEL + _MODEL3]
-                            + [np.ravel(prob.g[k]) for k in _GAIN3]
-                            + [np.ravel(prob.r[k]) for k in ("start", "command", "wn")])
-    return (per, shared, np.ascontiguousarray(prob.g["centres"]),
-            np.ravel(prob.g["widths2"]).copy(), np.ravel(prob.g["csq"]).copy(),
-            np.ravel(prob.g["scale"]).copy())
+    shared = np.concatenate(
+        [np.ravel(prob.m[k]) for k in _MODEL + _MODEL3]
+        + [np.ravel(prob.g[k]) for k in _GAIN3]
+        + [np.ravel(prob.r[k]) for k in ("start", "command", "wn")]
+    )
+    return (
+        per,
+        shared,
+        np.ascontiguousarray(prob.g["centres"]),
+        np.ravel(prob.g["widths2"]).copy(),
+        np.ravel(prob.g["csq"]).copy(),
+        np.ravel(prob.g["scale"]).copy(),
+    )
 
 
 @functools.cache
@@ -471,7 +565,7 @@ def _numba_kernel():
 
     @njit
     def sample(P, sh, centres, widths2, csq, scale, n_steps, dt, kc, slosh, aero, res, fail):
-        x = P[X0:X0 + 6].copy()
+        x = P[X0 : X0 + 6].copy()
         xn = np.empty(6)
         xs = np.empty(6)
         k1, k2, k3, k4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
@@ -513,8 +607,11 @@ def _numba_kernel():
                 b = cphi * w1 - sphi * w2
                 x2 = (w0 + tpsi * a, b, sec * a)
                 phid = w0 + tpsi * a
-                zd = (b * sec * sec * a + tpsi * phid * b, -phid * a,
-                      sec * (phid * b + b * tpsi * a))
+                zd = (
+                    b * sec * sec * a + tpsi * phid * b,
+                    -phid * a,
+                    sec * (phid * b + b * tpsi * a),
+                )
                 h0, h1, h2 = jm[0] * w0, jm[1] * w1, jm[2] * w2
                 g0 = -(w1 * h2 - w2 * h1) / jm[0]
                 g1 = -(w2 * h0 - w0 * h2) / jm[1]
@@ -551,10 +648,21 @@ def _numba_kernel():
                     si = s[i]
                     sg = np.sign(si)
                     e2 = x2[i] - dx1d[i]
-                    v[i] = (-sh[g_lam + i] * np.sqrt(abs(si)) * sg + nu[i] - sh[g_c + i] * e2
-                            - f1[i] + ddx1d[i] - 0.5 * (si * ph[i] * ss) - 0.5 * si - dh[i])
-                zi = (v[0] - spsi * v[2], cphi * v[1] + sphi * cpsi * v[2],
-                      -sphi * v[1] + cphi * cpsi * v[2])
+                    v[i] = (
+                        -sh[g_lam + i] * np.sqrt(abs(si)) * sg
+                        + nu[i]
+                        - sh[g_c + i] * e2
+                        - f1[i]
+                        + ddx1d[i]
+                        - 0.5 * (si * ph[i] * ss)
+                        - 0.5 * si
+                        - dh[i]
+                    )
+                zi = (
+                    v[0] - spsi * v[2],
+                    cphi * v[1] + sphi * cpsi * v[2],
+                    -sphi * v[1] + cphi * cpsi * v[2],
+                )
                 for i in range(3):
                     delta[i] = zi[i] / beta[i] - th[i]
                 kz = tpsi * s[0] + sec * s[2]
@@ -577,8 +685,11 @@ def _numba_kernel():
                     if kind == STUCK:
                         de = prev[ei]
                     elif kind == BIAS:
-                        de = de + P[e_b + ei] + P[e_am + ei] * np.sin(P[e_fr + ei] * t
-                                                                      + P[e_ph + ei])
+                        de = (
+                            de
+                            + P[e_b + ei]
+                            + P[e_am + ei] * np.sin(P[e_fr + ei] * t + P[e_ph + ei])
+                        )
                     elif kind == LOSS:
                         de = P[e_ef + ei] * de
                     elif kind == FLOAT:
@@ -624,8 +735,21 @@ def _numba_kernel():
     @nb.njit(parallel=True, fastmath=fm, cache=False)
     def run(per, sh, centres, widths2, csq, scale, n_steps, dt, kc, slosh, aero, res, fail):
         for i in prange(per.shape[0]):
-            sample(per[i], sh, centres, widths2, csq, scale, n_steps, dt, kc, slosh, aero,
-                   res[i], fail[i:i + 1])
+            sample(
+                per[i],
+                sh,
+                centres,
+                widths2,
+                csq,
+                scale,
+                n_steps,
+                dt,
+                kc,
+                slosh,
+                aero,
+                res[i],
+                fail[i : i + 1],
+            )
 
     return run
 
@@ -636,6 +760,19 @@ def run_numba(prob: LVProblem) -> dict:
     per, shared, centres, widths2, csq, scale = _pack(prob)
     res = np.zeros((prob.n, 5, 3))
     fail = np.zeros(prob.n, dtype=np.int64)
-    run(per, shared, centres, widths2, csq, scale, prob.n_steps, prob.dt, prob.kc, prob.slosh,
-        prob.aero, res, fail)
+    run(
+        per,
+        shared,
+        centres,
+        widths2,
+        csq,
+        scale,
+        prob.n_steps,
+        prob.dt,
+        prob.kc,
+        prob.slosh,
+        prob.aero,
+        res,
+        fail,
+    )
     return {**{k: res[:, i] for i, k in enumerate(METRIC_KEYS)}, "fail_step": fail}

@@ -37,8 +37,14 @@ from jaxsmc.controllers.switching import sign
 from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass
 from jaxsmc.sim.system import Controller
 
-__all__ = ["AdaptiveSTAGains", "AdaptiveSTAState", "fuzzy_input", "default_gains", "make",
-           "N_INPUTS"]
+__all__ = [
+    "AdaptiveSTAGains",
+    "AdaptiveSTAState",
+    "fuzzy_input",
+    "default_gains",
+    "make",
+    "N_INPUTS",
+]
 
 N_INPUTS = 18  # Λ = [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d], 3 each
 
@@ -88,9 +94,15 @@ def default_gains(task: str = "launch-vehicle", m: int = 9) -> AdaptiveSTAGains:
     centres, widths = fuzzy.diagonal_rules(N_INPUTS, m=m, span=2.0, width=2.0)
     per_block = jnp.asarray([1.0, 0.1, 0.05, 1.0, 0.1, 0.05])
     return AdaptiveSTAGains(
-        c=jnp.ones(3), lam=jnp.full((3,), 88.0), alpha=jnp.full((3,), 5.0),
-        gamma_p=jnp.ones(3), gamma_theta=jnp.ones(3), gamma_d=jnp.ones(3),
-        centres=centres, widths=widths, scale=jnp.repeat(per_block, 3),
+        c=jnp.ones(3),
+        lam=jnp.full((3,), 88.0),
+        alpha=jnp.full((3,), 5.0),
+        gamma_p=jnp.ones(3),
+        gamma_theta=jnp.ones(3),
+        gamma_d=jnp.ones(3),
+        centres=centres,
+        widths=widths,
+        scale=jnp.repeat(per_block, 3),
     )
 
 
@@ -103,8 +115,9 @@ def make(terms_fn) -> Controller:
     def init(gains, model, t0, y0, ref0):
         terms = terms_fn(model, t0, y0, ref0)
         zero = jnp.zeros((3,), y0.dtype)
-        return AdaptiveSTAState(nu=zero, p_hat=zero, theta_hat=zero, d_hat=zero,
-                                x2_dot=terms.f1.astype(y0.dtype))
+        return AdaptiveSTAState(
+            nu=zero, p_hat=zero, theta_hat=zero, d_hat=zero, x2_dot=terms.f1.astype(y0.dtype)
+        )
 
     def surface(gains, model, state, t, y, ref):
         return sliding_surface(gains.c, terms_fn(model, t, y, ref))
@@ -112,12 +125,18 @@ def make(terms_fn) -> Controller:
     def step(gains, model, state, t, y, ref, dt):
         terms = terms_fn(model, t, y, ref)
         s = sliding_surface(gains.c, terms)
-        basis = fuzzy.basis(fuzzy_input(terms, state.x2_dot) / gains.scale, gains.centres,
-                            gains.widths)
+        basis = fuzzy.basis(
+            fuzzy_input(terms, state.x2_dot) / gains.scale, gains.centres, gains.widths
+        )
         ss = jnp.sum(basis * basis)
         z_hat = s * state.p_hat * ss
-        v = (reaching_law(gains.lam, state.nu, s) + equivalent_term(gains.c, terms)
-             - 0.5 * z_hat - 0.5 * s - state.d_hat)
+        v = (
+            reaching_law(gains.lam, state.nu, s)
+            + equivalent_term(gains.c, terms)
+            - 0.5 * z_hat
+            - 0.5 * s
+            - state.d_hat
+        )
         delta = terms.g_inv(v) - state.theta_hat
         new = AdaptiveSTAState(
             nu=state.nu - gains.alpha * sign(s) * dt,
@@ -128,6 +147,12 @@ def make(terms_fn) -> Controller:
         )
         return delta, new
 
-    return Controller(name="adaptive-sta", init=init, step=step, gains_type=AdaptiveSTAGains,
-                      default_gains=default_gains, surface=surface,
-                      description="adaptive super-twisting fault-tolerant control (paper A)")
+    return Controller(
+        name="adaptive-sta",
+        init=init,
+        step=step,
+        gains_type=AdaptiveSTAGains,
+        default_gains=default_gains,
+        surface=surface,
+        description="adaptive super-twisting fault-tolerant control (paper A)",
+    )

@@ -238,10 +238,18 @@ def sliding_terms(g, b, y, ref):
     s3 = (x7 - vd[1]) + g.c3 * (x5 - xd[1])
     s4 = x8 + g.c4 * x6
     s = jnp.stack([g.a11 * s1 + g.a12 * s2, g.a21 * s3 + g.a22 * s4])
-    f1 = ((g.a11 * b2 - g.a12 * b4) * x2 + ((g.a12 - g.a11) * b1 + g.a11 * g.c1) * x3
-          + g.a12 * g.c2 * x4 - g.a11 * (ad[0] + g.c1 * vd[0]))
-    f2 = ((g.a21 * b5 - g.a22 * b8) * x6 + ((g.a22 - g.a21) * b7 + g.a21 * g.c3) * x7
-          + (g.a21 * b9 - g.a22 * b10 + g.a22 * g.c4) * x8 - g.a21 * (ad[1] + g.c3 * vd[1]))
+    f1 = (
+        (g.a11 * b2 - g.a12 * b4) * x2
+        + ((g.a12 - g.a11) * b1 + g.a11 * g.c1) * x3
+        + g.a12 * g.c2 * x4
+        - g.a11 * (ad[0] + g.c1 * vd[0])
+    )
+    f2 = (
+        (g.a21 * b5 - g.a22 * b8) * x6
+        + ((g.a22 - g.a21) * b7 + g.a21 * g.c3) * x7
+        + (g.a21 * b9 - g.a22 * b10 + g.a22 * g.c4) * x8
+        - g.a21 * (ad[1] + g.c3 * vd[1])
+    )
     p = jnp.stack([(g.a11 - g.a12) * b3, (g.a21 - g.a22) * b6])
     return s, jnp.stack([f1, f2]), p
 
@@ -267,16 +275,18 @@ def _with_estimates(b, bhat):
 def _adaptation(g, s, y):
     """d b̂/dt of eq. (38) (order b1, b2, b4, b5, b7, b8, b9, b10)."""
     s11, s12 = s[0], s[1]
-    rates = jnp.stack([
-        s11 * y[2] * (g.a12 - g.a11),
-        s11 * y[1] * g.a11,
-        -s11 * y[1] * g.a12,
-        s12 * y[5] * g.a21,
-        s12 * y[6] * (g.a22 - g.a21),
-        -s12 * y[5] * g.a22,
-        s12 * y[7] * g.a21,
-        -s12 * y[7] * g.a22,
-    ])
+    rates = jnp.stack(
+        [
+            s11 * y[2] * (g.a12 - g.a11),
+            s11 * y[1] * g.a11,
+            -s11 * y[1] * g.a12,
+            s12 * y[5] * g.a21,
+            s12 * y[6] * (g.a22 - g.a21),
+            -s12 * y[5] * g.a22,
+            s12 * y[7] * g.a21,
+            -s12 * y[7] * g.a22,
+        ]
+    )
     return g.gamma * rates
 
 
@@ -345,18 +355,38 @@ def _asosmc_step(g, model, state, t, y, ref, dt):
 
 
 SMC = Controller(
-    "smc", _smc_init, _smc_step, SMCGains, SMCGains.default, _smc_surface,
+    "smc",
+    _smc_init,
+    _smc_step,
+    SMCGains,
+    SMCGains.default,
+    _smc_surface,
     "first-order sliding mode, eqs. (15)-(16), (33) of paper D",
 )
 SOSMC = Controller(
-    "sosmc", _sosmc_init, _sosmc_step, SOSMCGains, SOSMCGains.default, _smc_surface,
+    "sosmc",
+    _sosmc_init,
+    _sosmc_step,
+    SOSMCGains,
+    SOSMCGains.default,
+    _smc_surface,
     "second-order (super-twisting) sliding mode, eqs. (17)-(19) of paper D",
 )
 ASMC = Controller(
-    "asmc", _asmc_init, _asmc_step, ASMCGains, ASMCGains.default, _adaptive_surface,
+    "asmc",
+    _asmc_init,
+    _asmc_step,
+    ASMCGains,
+    ASMCGains.default,
+    _adaptive_surface,
     "adaptive sliding mode, eqs. (20)-(21), (37), (38) of paper D",
 )
 ASOSMC = Controller(
-    "asosmc", _asosmc_init, _asosmc_step, ASOSMCGains, ASOSMCGains.default, _adaptive_surface,
+    "asosmc",
+    _asosmc_init,
+    _asosmc_step,
+    ASOSMCGains,
+    ASOSMCGains.default,
+    _adaptive_surface,
     "adaptive second-order sliding mode, eqs. (22)-(23), (38) of paper D",
 )

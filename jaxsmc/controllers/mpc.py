@@ -136,8 +136,11 @@ def _init(g, model, t0, y0, ref0):
     kr = K if g.preview == "taylor" else K.reshape(B.shape[1], g.np_, C.shape[0]).sum(axis=1)
     dtype = y0.dtype
     return MPCState(
-        kx=(K @ F).astype(dtype), kr=kr.astype(dtype), x_prev=y0,
-        u=jnp.zeros((B.shape[1],), dtype), t_next=jnp.asarray(t0, dtype),
+        kx=(K @ F).astype(dtype),
+        kr=kr.astype(dtype),
+        x_prev=y0,
+        u=jnp.zeros((B.shape[1],), dtype),
+        t_next=jnp.asarray(t0, dtype),
     )
 
 
@@ -159,7 +162,8 @@ def _step(g, model, state, t, y, ref, dt):
     xa = jnp.concatenate([y - state.x_prev, y[jnp.array(OUTPUTS)]])
     u_new = state.u + state.kr @ _targets(g, y, ref, model) - state.kx @ xa
     new = MPCState(
-        kx=state.kx, kr=state.kr,
+        kx=state.kx,
+        kr=state.kr,
         x_prev=jnp.where(due, y, state.x_prev),
         u=jnp.where(due, u_new, state.u),
         t_next=jnp.where(due, state.t_next + g.ts, state.t_next),
@@ -168,6 +172,11 @@ def _step(g, model, state, t, y, ref, dt):
 
 
 MPC = Controller(
-    "mpc", _init, _step, MPCGains, MPCGains.default, None,
+    "mpc",
+    _init,
+    _step,
+    MPCGains,
+    MPCGains.default,
+    None,
     "unconstrained incremental-model MPC, eqs. (42)-(46) of paper D (Np = 10, Nc = 2)",
 )

@@ -26,8 +26,17 @@ from jaxsmc.controllers.switching import sat, sign
 from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass
 from jaxsmc.sim.system import Controller
 
-__all__ = ["SMCGains", "SMCBLGains", "sliding_surface", "equivalent_term", "make", "make_bl",
-           "default_gains", "default_gains_bl", "TASKS"]
+__all__ = [
+    "SMCGains",
+    "SMCBLGains",
+    "sliding_surface",
+    "equivalent_term",
+    "make",
+    "make_bl",
+    "default_gains",
+    "default_gains_bl",
+    "TASKS",
+]
 
 TASKS = ("launch-vehicle",)
 
@@ -96,17 +105,36 @@ def _make(name, switch, gains_type, defaults, description, terms_fn):
         s = sliding_surface(gains.c, terms)
         return terms.g_inv(equivalent_term(gains.c, terms) - gains.k * switch(gains, s)), state
 
-    return Controller(name=name, init=_init, step=step, gains_type=gains_type,
-                      default_gains=defaults, surface=surface, description=description)
+    return Controller(
+        name=name,
+        init=_init,
+        step=step,
+        gains_type=gains_type,
+        default_gains=defaults,
+        surface=surface,
+        description=description,
+    )
 
 
 def make(terms_fn) -> Controller:
     """Classical SMC ``smc``: ṡ = −k sign(s)."""
-    return _make("smc", lambda g, s: sign(s), SMCGains, default_gains,
-                 "classical sliding mode, sign switching", terms_fn)
+    return _make(
+        "smc",
+        lambda g, s: sign(s),
+        SMCGains,
+        default_gains,
+        "classical sliding mode, sign switching",
+        terms_fn,
+    )
 
 
 def make_bl(terms_fn) -> Controller:
     """Boundary-layer SMC ``smc-bl``: ṡ = −k sat(s/φ)."""
-    return _make("smc-bl", lambda g, s: sat(s, g.phi), SMCBLGains, default_gains_bl,
-                 "sliding mode with a boundary layer, sat(s/phi)", terms_fn)
+    return _make(
+        "smc-bl",
+        lambda g, s: sat(s, g.phi),
+        SMCBLGains,
+        default_gains_bl,
+        "sliding mode with a boundary layer, sat(s/phi)",
+        terms_fn,
+    )

@@ -65,6 +65,12 @@ def make(terms_fn) -> Controller:
         v = equivalent_term(gains.c, terms) + reaching_law(gains.lam, state.nu, s)
         return terms.g_inv(v), STAState(nu=state.nu - gains.alpha * sign(s) * dt)
 
-    return Controller(name="sta", init=init, step=step, gains_type=STAGains,
-                      default_gains=default_gains, surface=surface,
-                      description="plain super-twisting sliding mode (same surface and gains)")
+    return Controller(
+        name="sta",
+        init=init,
+        step=step,
+        gains_type=STAGains,
+        default_gains=default_gains,
+        surface=surface,
+        description="plain super-twisting sliding mode (same surface and gains)",
+    )

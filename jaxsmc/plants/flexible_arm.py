@@ -67,8 +67,14 @@ QUANSER_J11 = 100.0**2 * 6.28e-6 + 0.00073616
 QUANSER_J21 = 50.0**2 * 1.03e-6 + 0.00044455
 
 STATE_NAMES = (
-    "theta11", "theta12", "theta11_dot", "theta12_dot",
-    "theta21", "theta22", "theta21_dot", "theta22_dot",
+    "theta11",
+    "theta12",
+    "theta11_dot",
+    "theta12_dot",
+    "theta21",
+    "theta22",
+    "theta21_dot",
+    "theta22_dot",
 )
 ERROR_NAMES = ("theta11", "theta12", "theta21", "theta22")
 #: within_bounds: |drive angle| < ANGLE_BOUND and |deflection| < DEFLECTION_BOUND (rad); the links
@@ -87,8 +93,18 @@ def physical_from_b(b, J11=QUANSER_J11, J21=QUANSER_J21) -> dict:
     J22 = J21 * b5 / (b8 - b5)  # b8/b5 = 1 + J21/J22
     Ks2 = b5 * J21
     return dict(
-        J11=J11, J12=J12, B11=b1 * J11, Ks1=b2 * J11, Ktg1=b3 * J11,
-        J21=J21, J22=J22, B21=b7 * J21, B22=b10 * Ks2 / b8, B22h=b9 * J21, Ks2=Ks2, Ktg2=b6 * J21,
+        J11=J11,
+        J12=J12,
+        B11=b1 * J11,
+        Ks1=b2 * J11,
+        Ktg1=b3 * J11,
+        J21=J21,
+        J22=J22,
+        B21=b7 * J21,
+        B22=b10 * Ks2 / b8,
+        B22h=b9 * J21,
+        Ks2=Ks2,
+        Ktg2=b6 * J21,
     )
 
 
@@ -151,11 +167,20 @@ def b_coefficients(p: Params):
     """b1..b10 of eqs. (7)-(12) from the physical parameters, as a (10,) array."""
     inv12 = 1.0 / p.J11 + 1.0 / p.J12
     inv22 = 1.0 / p.J21 + 1.0 / p.J22
-    return jnp.stack([
-        p.B11 / p.J11, p.Ks1 / p.J11, p.Ktg1 / p.J11, p.Ks1 * inv12,
-        p.Ks2 / p.J21, p.Ktg2 / p.J21, p.B21 / p.J21, p.Ks2 * inv22,
-        p.B22h / p.J21, p.B22 * inv22,
-    ])
+    return jnp.stack(
+        [
+            p.B11 / p.J11,
+            p.Ks1 / p.J11,
+            p.Ktg1 / p.J11,
+            p.Ks1 * inv12,
+            p.Ks2 / p.J21,
+            p.Ktg2 / p.J21,
+            p.B21 / p.J21,
+            p.Ks2 * inv22,
+            p.B22h / p.J21,
+            p.B22 * inv22,
+        ]
+    )
 
 
 def linear_model(p: Params):
@@ -183,10 +208,18 @@ def dynamics(t, x, u, p: Params):
     i = u + disturbance(t, p)
     acc1 = -b1 * x[2] + b2 * x[1] + b3 * i[0]
     acc2 = -b7 * x[6] + b5 * x[5] + b9 * x[7] + b6 * i[1]
-    return jnp.stack([
-        x[2], x[3], acc1, b1 * x[2] - b4 * x[1] - b3 * i[0],
-        x[6], x[7], acc2, b7 * x[6] - b8 * x[5] - b10 * x[7] - b6 * i[1],
-    ])
+    return jnp.stack(
+        [
+            x[2],
+            x[3],
+            acc1,
+            b1 * x[2] - b4 * x[1] - b3 * i[0],
+            x[6],
+            x[7],
+            acc2,
+            b7 * x[6] - b8 * x[5] - b10 * x[7] - b6 * i[1],
+        ]
+    )
 
 
 @pytree_dataclass

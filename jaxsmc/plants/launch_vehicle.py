@@ -67,15 +67,51 @@ from jaxsmc.sim.system import Plant
 
 __all__ = [
     # engines and faults (re-exported from lv_engines)
-    "ENGINE_NAMES", "N_ENGINES", "Q", "ALLOCATION", "ALLOCATION_PINV", "KIND_NAMES", "NONE",
-    "BIAS", "LOSS", "STUCK", "FLOAT", "Fault", "FaultSchedule", "EngineState", "bias", "loss",
-    "stuck", "floating", "allocate", "equivalent", "faulted_deflections", "engine_step",
+    "ENGINE_NAMES",
+    "N_ENGINES",
+    "Q",
+    "ALLOCATION",
+    "ALLOCATION_PINV",
+    "KIND_NAMES",
+    "NONE",
+    "BIAS",
+    "LOSS",
+    "STUCK",
+    "FLOAT",
+    "Fault",
+    "FaultSchedule",
+    "EngineState",
+    "bias",
+    "loss",
+    "stuck",
+    "floating",
+    "allocate",
+    "equivalent",
+    "faulted_deflections",
+    "engine_step",
     # plant
-    "Disturbance", "disturbance_torque", "LVParams", "STATE_NAMES", "ERROR_NAMES", "inertia",
-    "control_effectiveness", "kinematics_matrix", "euler_rates", "dynamics", "error", "command",
-    "within_bounds", "actuate", "actuator_init", "PLANT",
+    "Disturbance",
+    "disturbance_torque",
+    "LVParams",
+    "STATE_NAMES",
+    "ERROR_NAMES",
+    "inertia",
+    "control_effectiveness",
+    "kinematics_matrix",
+    "euler_rates",
+    "dynamics",
+    "error",
+    "command",
+    "within_bounds",
+    "actuate",
+    "actuator_init",
+    "PLANT",
     # reference and the controllers' error system
-    "ReferenceParams", "Reference", "reference", "TrackingTerms", "tracking_terms",
+    "ReferenceParams",
+    "Reference",
+    "reference",
+    "TrackingTerms",
+    "tracking_terms",
 ]
 
 STATE_NAMES = ("phi", "psi", "gamma", "omega_phi", "omega_psi", "omega_gamma")
@@ -118,8 +154,17 @@ class LVParams:
 
     def validate(self) -> LVParams:
         check_finite("LVParams", self)
-        for name in ("r", "R", "thrust", "inertia", "inertia_floor", "max_deflection", "max_rate",
-                     "psi_limit", "rate_bound"):
+        for name in (
+            "r",
+            "R",
+            "thrust",
+            "inertia",
+            "inertia_floor",
+            "max_deflection",
+            "max_rate",
+            "psi_limit",
+            "rate_bound",
+        ):
             check_positive(f"LVParams.{name}", getattr(self, name))
         check_nonnegative("LVParams.inertia_rate", self.inertia_rate)
         check_nonnegative("LVParams.jdot_gain", self.jdot_gain)
@@ -128,8 +173,10 @@ class LVParams:
         if float(self.x_r) == float(self.x_z):
             raise ValueError("LVParams.x_r must differ from x_z (no pitch/yaw control arm)")
         if float(self.psi_limit) >= math.pi / 2:
-            raise ValueError(f"LVParams.psi_limit must be < pi/2 (Z is singular there), "
-                             f"got {float(self.psi_limit)!r}")
+            raise ValueError(
+                f"LVParams.psi_limit must be < pi/2 (Z is singular there), "
+                f"got {float(self.psi_limit)!r}"
+            )
         self.disturbance.validate()
         self.faults.validate()
         return self
@@ -158,11 +205,13 @@ def kinematics_matrix(omega_att):
     sphi, cphi, spsi, cpsi = _trig(omega_att)
     tpsi, sec = spsi / cpsi, 1.0 / cpsi
     one, zero = jnp.ones_like(sphi), jnp.zeros_like(sphi)
-    return jnp.stack([
-        jnp.stack([one, tpsi * sphi, tpsi * cphi]),
-        jnp.stack([zero, cphi, -sphi]),
-        jnp.stack([zero, sec * sphi, sec * cphi]),
-    ])
+    return jnp.stack(
+        [
+            jnp.stack([one, tpsi * sphi, tpsi * cphi]),
+            jnp.stack([zero, cphi, -sphi]),
+            jnp.stack([zero, sec * sphi, sec * cphi]),
+        ]
+    )
 
 
 def _z_apply(trig, v):
@@ -184,8 +233,9 @@ def _zt_apply(trig, v):
 def _zinv_apply(trig, v):
     """Z⁻¹ v in closed form: Z⁻¹ = [[1, 0, −sinψ], [0, cosφ, sinφ cosψ], [0, −sinφ, cosφ cosψ]]."""
     sphi, cphi, spsi, cpsi = trig
-    return jnp.stack([v[0] - spsi * v[2], cphi * v[1] + sphi * cpsi * v[2],
-                      -sphi * v[1] + cphi * cpsi * v[2]])
+    return jnp.stack(
+        [v[0] - spsi * v[2], cphi * v[1] + sphi * cpsi * v[2], -sphi * v[1] + cphi * cpsi * v[2]]
+    )
 
 
 def _zdot_omega(trig, w):
@@ -197,9 +247,13 @@ def _zdot_omega(trig, w):
     b = cphi * w[1] - sphi * w[2]
     phi_dot = w[0] + tpsi * a
     psi_dot = b
-    return jnp.stack([psi_dot * sec * sec * a + tpsi * phi_dot * b,
-                      -phi_dot * a,
-                      sec * (phi_dot * b + psi_dot * tpsi * a)])
+    return jnp.stack(
+        [
+            psi_dot * sec * sec * a + tpsi * phi_dot * b,
+            -phi_dot * a,
+            sec * (phi_dot * b + psi_dot * tpsi * a),
+        ]
+    )
 
 
 def _gyroscopic(w, j):
@@ -346,6 +400,12 @@ def tracking_terms(model: LVParams, t, y, ref: Reference) -> TrackingTerms:
     j, _ = inertia(t, model)
     f1 = _zdot_omega(trig, w) + _z_apply(trig, _gyroscopic(w, j))
     return TrackingTerms(
-        x1=y[:3], x2=_z_apply(trig, w), x1d=ref.x1d, dx1d=ref.dx1d, ddx1d=ref.ddx1d, f1=f1,
-        trig=trig, beta=control_effectiveness(model) / j,
+        x1=y[:3],
+        x2=_z_apply(trig, w),
+        x1d=ref.x1d,
+        dx1d=ref.dx1d,
+        ddx1d=ref.ddx1d,
+        f1=f1,
+        trig=trig,
+        beta=control_effectiveness(model) / j,
     )

@@ -74,8 +74,16 @@ class Disturbance:
 
     def validate(self) -> Disturbance:
         check_finite("Disturbance", self)
-        for name in ("amp", "freq", "phase", "slosh_sin", "slosh_cos", "cm", "gust_sin",
-                     "gust_cos"):
+        for name in (
+            "amp",
+            "freq",
+            "phase",
+            "slosh_sin",
+            "slosh_cos",
+            "cm",
+            "gust_sin",
+            "gust_cos",
+        ):
             check_shape(f"Disturbance.{name}", getattr(self, name), (3,))
         for name in ("freq", "slosh_freq", "gust_freq", "slosh_damping", "q_max"):
             check_nonnegative(f"Disturbance.{name}", getattr(self, name))

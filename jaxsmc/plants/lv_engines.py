@@ -53,11 +53,7 @@ ENGINE_NAMES = ("booster1", "booster2", "booster3", "booster4", "core1", "core2"
 N_ENGINES = len(ENGINE_NAMES)
 
 # eq. (1) of paper A: rows are the roll, yaw and pitch equivalent channels.
-Q = np.array(
-    [[-0.25, -0.25, 0.25, 0.25],
-     [0.5, 0.0, 0.5, 0.0],
-     [0.0, 0.5, 0.0, 0.5]]
-)
+Q = np.array([[-0.25, -0.25, 0.25, 0.25], [0.5, 0.0, 0.5, 0.0], [0.0, 0.5, 0.0, 0.5]])
 ALLOCATION = np.concatenate([Q, Q], axis=1)  # (3, 8)
 # A Aᵀ = 2 Q Qᵀ = diag(1/2, 1, 1) (Q's rows are orthogonal): A⁺ = Aᵀ diag(2, 1, 1) in closed form.
 ALLOCATION_PINV = ALLOCATION.T * np.array([2.0, 1.0, 1.0])[None, :]  # (8, 3)
@@ -105,11 +101,24 @@ class Fault:
             raise ValueError(f"{name}: efficiency must be in [0, 1], got {self.efficiency!r}")
 
 
-def bias(engine, deg: float, amp_deg: float = 0.0, freq: float = 0.0, phase: float = 0.0,
-         onset: float = 0.0) -> Fault:
+def bias(
+    engine,
+    deg: float,
+    amp_deg: float = 0.0,
+    freq: float = 0.0,
+    phase: float = 0.0,
+    onset: float = 0.0,
+) -> Fault:
     """Bias fault θ(t) = deg + amp_deg·sin(freq·t + phase) (degrees; t absolute, as in §3.2)."""
-    return Fault(_engine_index(engine), BIAS, float(onset), bias=math.radians(deg),
-                 amp=math.radians(amp_deg), freq=float(freq), phase=float(phase))
+    return Fault(
+        _engine_index(engine),
+        BIAS,
+        float(onset),
+        bias=math.radians(deg),
+        amp=math.radians(amp_deg),
+        freq=float(freq),
+        phase=float(phase),
+    )
 
 
 def loss(engine, efficiency: float, onset: float = 0.0) -> Fault:
@@ -151,14 +160,18 @@ class FaultSchedule:
     @classmethod
     def of(cls, *faults: Fault) -> FaultSchedule:
         """Pack faults (at most one per engine) into a schedule; other engines are fault-free."""
-        cols = {f.name: np.zeros(N_ENGINES) for f in dataclasses.fields(Fault)
-                if f.name not in ("engine", "kind")}
+        cols = {
+            f.name: np.zeros(N_ENGINES)
+            for f in dataclasses.fields(Fault)
+            if f.name not in ("engine", "kind")
+        }
         cols["efficiency"][:] = 1.0
         kind = np.zeros(N_ENGINES, dtype=np.int32)
         for f in faults:
             if not isinstance(f, Fault):
                 raise ValueError(
-                    f"FaultSchedule.of takes lv.bias/loss/stuck/floating faults, got {f!r}")
+                    f"FaultSchedule.of takes lv.bias/loss/stuck/floating faults, got {f!r}"
+                )
             if kind[f.engine] != NONE:
                 raise ValueError(
                     f"engine {ENGINE_NAMES[f.engine]} has two faults; a schedule holds one per "
@@ -191,8 +204,10 @@ class FaultSchedule:
             if k == BIAS:
                 text += f", {math.degrees(float(self.bias[i])):g} deg"
                 if float(self.amp[i]) != 0.0:
-                    text += (f" + {math.degrees(float(self.amp[i])):g} deg sin("
-                             f"{float(self.freq[i]):g} t + {float(self.phase[i]):g})")
+                    text += (
+                        f" + {math.degrees(float(self.amp[i])):g} deg sin("
+                        f"{float(self.freq[i]):g} t + {float(self.phase[i]):g})"
+                    )
             elif k == LOSS:
                 text += f", efficiency {float(self.efficiency[i]):g}"
             out.append(text)
@@ -222,8 +237,9 @@ def faulted_deflections(t, delta_eng, sched: FaultSchedule):
     """Per-engine eq. (7): ρ ⊙ δ_eng + θ(t), and the mask of engines locked in place at ``t``."""
     kind = jnp.where(t >= sched.onset, sched.kind, NONE)
     rho = jnp.where(kind == LOSS, sched.efficiency, jnp.where(kind == FLOAT, 0.0, 1.0))
-    theta = jnp.where(kind == BIAS, sched.bias + sched.amp * jnp.sin(sched.freq * t + sched.phase),
-                      0.0)
+    theta = jnp.where(
+        kind == BIAS, sched.bias + sched.amp * jnp.sin(sched.freq * t + sched.phase), 0.0
+    )
     return rho * delta_eng + theta, kind == STUCK
 
 
@@ -240,7 +256,10 @@ def engine_step(t, delta, state: EngineState, sched: FaultSchedule, limits=None)
     if limits is not None:
         max_deflection, max_rate = limits
         step = max_rate * (t - state.time)
-        target = jnp.clip(state.deflection + jnp.clip(target - state.deflection, -step, step),
-                          -max_deflection, max_deflection)
+        target = jnp.clip(
+            state.deflection + jnp.clip(target - state.deflection, -step, step),
+            -max_deflection,
+            max_deflection,
+        )
     applied = jnp.where(locked, state.deflection, target)
     return equivalent(applied), EngineState(applied, jnp.asarray(t, applied.dtype))

@@ -18,8 +18,14 @@ def _plt():
 
 def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float = 2.2, **kw):
     plt = _plt()
-    fig, axes = plt.subplots(rows, cols, figsize=(width, row_height * rows + 0.6), squeeze=False,
-                             sharex=kw.pop("sharex", True), **kw)
+    fig, axes = plt.subplots(
+        rows,
+        cols,
+        figsize=(width, row_height * rows + 0.6),
+        squeeze=False,
+        sharex=kw.pop("sharex", True),
+        **kw,
+    )
     return fig, axes
 
 
@@ -30,8 +36,6 @@ def save(fig, path) -> Path:
     fig.savefig(path, dpi=130)
     _plt().close(fig)
     return path
-
-
 
 
 def plot_trajectory(tr, path, title: str | None = None) -> Path:
@@ -58,6 +62,9 @@ def plot_trajectory(tr, path, title: str | None = None) -> Path:
     ax.legend(ncol=4, fontsize=7, loc="upper right")
     for a in axes[:, 0]:
         a.grid(alpha=0.3)
-    fig.suptitle(title or f"{sc.name} / {sc.controller.name}"
-                 + (f" (diverged at step {tr.fail_step})" if tr.failed else ""))
+    fig.suptitle(
+        title
+        or f"{sc.name} / {sc.controller.name}"
+        + (f" (diverged at step {tr.fail_step})" if tr.failed else "")
+    )
     return save(fig, path)

@@ -66,8 +66,12 @@ def sampler(name: str) -> Callable:
 def _set(obj, path: list[str], value, full: str):
     head, rest = path[0], path[1:]
     if not dataclasses.is_dataclass(obj) or head not in {f.name for f in dataclasses.fields(obj)}:
-        fields = sorted(f.name for f in dataclasses.fields(obj)) if dataclasses.is_dataclass(obj) else []
-        raise ValueError(f"unknown setting {full!r}: no field {head!r} (fields: {', '.join(fields)})")
+        fields = (
+            sorted(f.name for f in dataclasses.fields(obj)) if dataclasses.is_dataclass(obj) else []
+        )
+        raise ValueError(
+            f"unknown setting {full!r}: no field {head!r} (fields: {', '.join(fields)})"
+        )
     if rest:
         value = _set(getattr(obj, head), rest, value, full)
     else:
@@ -99,9 +103,11 @@ def override(sc: Scenario, key: str, value) -> Scenario:
                 value = None if value is None else float(value)
             return sc.replace(**{key: value})
         return _set(sc, path, value, key)
-    if len(path) == 1 and dataclasses.is_dataclass(sc.params) and key in {
-        f.name for f in dataclasses.fields(sc.params)
-    }:
+    if (
+        len(path) == 1
+        and dataclasses.is_dataclass(sc.params)
+        and key in {f.name for f in dataclasses.fields(sc.params)}
+    ):
         return _set(sc, ["params", key], value, key)
     raise ValueError(
         f"unknown setting {key!r}; use a Scenario field ({', '.join(sorted(scenario_fields))}), "

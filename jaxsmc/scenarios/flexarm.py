@@ -97,28 +97,78 @@ def regulation() -> Scenario:
 
 def tracking() -> Scenario:
     """Tracking of x_d,i(t) = 0.2 sin(π t) from rest."""
-    rp = RefParams(amp=jnp.asarray(TRACKING_AMP, dtype=float),
-                   omega=jnp.asarray(TRACKING_OMEGA, dtype=float))
+    rp = RefParams(
+        amp=jnp.asarray(TRACKING_AMP, dtype=float), omega=jnp.asarray(TRACKING_OMEGA, dtype=float)
+    )
     return _scenario("flexarm-tracking", "tracking", np.zeros(8), rp)
 
 
 def _dispersion() -> Dispersion:
-    entries = [Uncertain(f"params.{name}", "uniform", 1.0 - SPREAD, 1.0 + SPREAD, mode="scale",
-                         tied=("params.B22h",) if name == "B22" else (),
-                         doc=f"{_DOC[name]} (± {SPREAD:.0%})")
-               for name in DISPERSED]
+    entries = [
+        Uncertain(
+            f"params.{name}",
+            "uniform",
+            1.0 - SPREAD,
+            1.0 + SPREAD,
+            mode="scale",
+            tied=("params.B22h",) if name == "B22" else (),
+            doc=f"{_DOC[name]} (± {SPREAD:.0%})",
+        )
+        for name in DISPERSED
+    ]
     for i in range(2):
-        entries.append(Uncertain(f"params.dist_amp[{i}]", "uniform", 0.0, DIST_AMP_MAX, unit="A",
-                                 doc=f"disturbance current amplitude, joint {i + 1}"))
-        entries.append(Uncertain(f"params.dist_phase[{i}]", "uniform", 0.0, 2 * np.pi, unit="rad",
-                                 doc=f"disturbance phase, joint {i + 1}"))
+        entries.append(
+            Uncertain(
+                f"params.dist_amp[{i}]",
+                "uniform",
+                0.0,
+                DIST_AMP_MAX,
+                unit="A",
+                doc=f"disturbance current amplitude, joint {i + 1}",
+            )
+        )
+        entries.append(
+            Uncertain(
+                f"params.dist_phase[{i}]",
+                "uniform",
+                0.0,
+                2 * np.pi,
+                unit="rad",
+                doc=f"disturbance phase, joint {i + 1}",
+            )
+        )
     for i, state in ((0, "θ11"), (4, "θ21")):
-        entries.append(Uncertain(f"x0[{i}]", "uniform", -X0_SPREAD, X0_SPREAD, mode="add",
-                                 unit="rad", doc=f"initial drive angle {state} offset"))
-    entries.append(Uncertain("noise.angle", "uniform", 0.0, NOISE_ANGLE, unit="rad",
-                             doc="std of encoder noise on θ11, θ21"))
-    entries.append(Uncertain("noise.deflection", "uniform", 0.0, NOISE_DEFLECTION, unit="rad",
-                             doc="std of strain-gauge noise on θ12, θ22"))
+        entries.append(
+            Uncertain(
+                f"x0[{i}]",
+                "uniform",
+                -X0_SPREAD,
+                X0_SPREAD,
+                mode="add",
+                unit="rad",
+                doc=f"initial drive angle {state} offset",
+            )
+        )
+    entries.append(
+        Uncertain(
+            "noise.angle",
+            "uniform",
+            0.0,
+            NOISE_ANGLE,
+            unit="rad",
+            doc="std of encoder noise on θ11, θ21",
+        )
+    )
+    entries.append(
+        Uncertain(
+            "noise.deflection",
+            "uniform",
+            0.0,
+            NOISE_DEFLECTION,
+            unit="rad",
+            doc="std of strain-gauge noise on θ12, θ22",
+        )
+    )
     return Dispersion(tuple(entries), finish=_with_sensor_noise)
 
 
@@ -129,10 +179,17 @@ def _with_sensor_noise(sc: Scenario, v: dict) -> Scenario:
     return sc.replace(sensor_noise=jnp.stack([a, d, z, z, a, d, z, z]))
 
 
-_DOC = {"J11": "drive-1 inertia", "J12": "link-1 inertia", "J21": "drive-2 inertia",
-        "J22": "link-2 inertia", "Ks1": "link-1 stiffness", "Ks2": "link-2 stiffness",
-        "B11": "drive-1 damping", "B21": "drive-2 damping",
-        "B22": "link-2 damping (B22h keeps its ratio)"}
+_DOC = {
+    "J11": "drive-1 inertia",
+    "J12": "link-1 inertia",
+    "J21": "drive-2 inertia",
+    "J22": "link-2 inertia",
+    "Ks1": "link-1 stiffness",
+    "Ks2": "link-2 stiffness",
+    "B11": "drive-1 damping",
+    "B21": "drive-2 damping",
+    "B22": "link-2 damping (B22h keeps its ratio)",
+}
 
 #: The Monte-Carlo dispersion of both scenarios (``DISPERSION.table()`` lists it); the
 #: controllers' ``model`` stays nominal.
@@ -141,10 +198,14 @@ sample = DISPERSION  # sample(key, sc) -> sc, the registered sampler
 
 
 register(
-    "flexarm-regulation", regulation, sample,
+    "flexarm-regulation",
+    regulation,
+    sample,
     "paper D: two-link flexible arm regulated from x(0) = (0.15, 0.1, 0, 0, 0.2, 0.15, 0, 0)",
 )
 register(
-    "flexarm-tracking", tracking, sample,
+    "flexarm-tracking",
+    tracking,
+    sample,
     "paper D: two-link flexible arm tracking 0.2 sin(π t) rad on both drives",
 )

@@ -28,9 +28,18 @@ from jaxsmc.dispersion import Dispersion, Uncertain
 from jaxsmc.plants import launch_vehicle as lv
 from jaxsmc.sim.scenario import Scenario
 
-__all__ = ["CONTROLLERS", "TASK", "SUCCESS_DEG", "multi_fault_schedule",
-           "timevarying_fault_schedule", "multi_fault", "timevarying_fault", "DISPERSION", "sample",
-           "success"]
+__all__ = [
+    "CONTROLLERS",
+    "TASK",
+    "SUCCESS_DEG",
+    "multi_fault_schedule",
+    "timevarying_fault_schedule",
+    "multi_fault",
+    "timevarying_fault",
+    "DISPERSION",
+    "sample",
+    "success",
+]
 
 TASK = "launch-vehicle"
 SUCCESS_DEG = 0.5
@@ -99,25 +108,38 @@ _TWO_PI = 2 * math.pi
 
 def _fault_slot(slot: int) -> tuple:
     return (
-        Uncertain(f"fault.kind{slot}", "choice", choices=(lv.BIAS, lv.LOSS, lv.STUCK, lv.FLOAT),
-                  doc=f"kind of faulty engine {slot}: 1 bias, 2 loss, 3 stuck, 4 float"),
-        Uncertain(f"fault.onset{slot}", low=0.0, high=1.0,
-                  doc="onset, as a fraction of [5 s, t_final − 10 s]"),
+        Uncertain(
+            f"fault.kind{slot}",
+            "choice",
+            choices=(lv.BIAS, lv.LOSS, lv.STUCK, lv.FLOAT),
+            doc=f"kind of faulty engine {slot}: 1 bias, 2 loss, 3 stuck, 4 float",
+        ),
+        Uncertain(
+            f"fault.onset{slot}",
+            low=0.0,
+            high=1.0,
+            doc="onset, as a fraction of [5 s, t_final − 10 s]",
+        ),
         Uncertain(f"fault.bias{slot}", low=0.5, high=3.0, unit="deg", doc="bias size"),
         Uncertain(f"fault.sign{slot}", "choice", choices=(-1.0, 1.0), doc="bias sign"),
-        Uncertain(f"fault.amp{slot}", low=0.0, high=0.5, unit="deg",
-                  doc="time-varying bias amplitude"),
-        Uncertain(f"fault.freq{slot}", low=0.1, high=1.0, unit="rad/s",
-                  doc="time-varying bias frequency"),
-        Uncertain(f"fault.phase{slot}", low=0.0, high=_TWO_PI, unit="rad",
-                  doc="time-varying bias phase"),
+        Uncertain(
+            f"fault.amp{slot}", low=0.0, high=0.5, unit="deg", doc="time-varying bias amplitude"
+        ),
+        Uncertain(
+            f"fault.freq{slot}", low=0.1, high=1.0, unit="rad/s", doc="time-varying bias frequency"
+        ),
+        Uncertain(
+            f"fault.phase{slot}", low=0.0, high=_TWO_PI, unit="rad", doc="time-varying bias phase"
+        ),
         Uncertain(f"fault.efficiency{slot}", low=0.2, high=0.9, doc="loss-of-effectiveness ρ"),
     )
 
 
 def _per_axis(path: str, highs, low=None, **kw) -> tuple:
-    return tuple(Uncertain(f"{path}[{i}]", low=-h if low is None else low, high=h, **kw)
-                 for i, h in enumerate(highs))
+    return tuple(
+        Uncertain(f"{path}[{i}]", low=-h if low is None else low, high=h, **kw)
+        for i, h in enumerate(highs)
+    )
 
 
 def _finish(sc: Scenario, v: dict) -> Scenario:
@@ -148,9 +170,12 @@ def _finish(sc: Scenario, v: dict) -> Scenario:
     gust, gust_phase = axes("gust.amp"), axes("gust.phase")
     d = sc.params.disturbance
     d = d.replace(
-        slosh=True, aero=True,
-        slosh_sin=slosh * jnp.cos(slosh_phase), slosh_cos=slosh * jnp.sin(slosh_phase),
-        gust_sin=gust * jnp.cos(gust_phase), gust_cos=gust * jnp.sin(gust_phase),
+        slosh=True,
+        aero=True,
+        slosh_sin=slosh * jnp.cos(slosh_phase),
+        slosh_cos=slosh * jnp.sin(slosh_phase),
+        gust_sin=gust * jnp.cos(gust_phase),
+        gust_cos=gust * jnp.sin(gust_phase),
         q_width=d.t_max_q * v["aero.width"],
     )
     return sc.replace(params=sc.params.replace(faults=faults, disturbance=d))
@@ -159,34 +184,65 @@ def _finish(sc: Scenario, v: dict) -> Scenario:
 DISPERSION = Dispersion(
     entries=(
         Uncertain("fault.count", "choice", choices=(1.0, 2.0), doc="number of faulty engines"),
-        Uncertain("fault.first", "choice", choices=tuple(float(i) for i in range(lv.N_ENGINES)),
-                  doc="first faulty engine, index into ENGINE_NAMES"),
-        Uncertain("fault.offset", "choice", choices=tuple(float(i) for i in range(1, lv.N_ENGINES)),
-                  doc="second faulty engine = first + offset (mod 8)"),
+        Uncertain(
+            "fault.first",
+            "choice",
+            choices=tuple(float(i) for i in range(lv.N_ENGINES)),
+            doc="first faulty engine, index into ENGINE_NAMES",
+        ),
+        Uncertain(
+            "fault.offset",
+            "choice",
+            choices=tuple(float(i) for i in range(1, lv.N_ENGINES)),
+            doc="second faulty engine = first + offset (mod 8)",
+        ),
         *_fault_slot(1),
         *_fault_slot(2),
-        *_per_axis("params.inertia", (1.1, 1.1, 1.1), low=0.9, mode="scale",
-                   doc="inertia J0 (± 10 %)"),
-        *_per_axis("params.inertia_rate", (0.005, 0.005, 0.005), low=0.0, unit="1/s",
-                   doc="fuel-use inertia decrease rate"),
-        *_per_axis("slosh.amp", (1.0e4, 2.0e5, 2.0e5), low=0.0, unit="N·m",
-                   doc="slosh torque amplitude"),
+        *_per_axis(
+            "params.inertia", (1.1, 1.1, 1.1), low=0.9, mode="scale", doc="inertia J0 (± 10 %)"
+        ),
+        *_per_axis(
+            "params.inertia_rate",
+            (0.005, 0.005, 0.005),
+            low=0.0,
+            unit="1/s",
+            doc="fuel-use inertia decrease rate",
+        ),
+        *_per_axis(
+            "slosh.amp", (1.0e4, 2.0e5, 2.0e5), low=0.0, unit="N·m", doc="slosh torque amplitude"
+        ),
         *_per_axis("slosh.phase", (_TWO_PI,) * 3, low=0.0, unit="rad", doc="slosh phase"),
-        Uncertain("params.disturbance.slosh_freq", low=_TWO_PI * 0.4, high=_TWO_PI * 1.2,
-                  unit="rad/s", doc="first slosh mode (0.4-1.2 Hz)"),
-        Uncertain("params.disturbance.slosh_damping", low=0.005, high=0.03,
-                  doc="slosh damping ratio ζ"),
-        Uncertain("params.disturbance.q_max", low=25.0e3, high=40.0e3, unit="Pa",
-                  doc="maximum dynamic pressure"),
+        Uncertain(
+            "params.disturbance.slosh_freq",
+            low=_TWO_PI * 0.4,
+            high=_TWO_PI * 1.2,
+            unit="rad/s",
+            doc="first slosh mode (0.4-1.2 Hz)",
+        ),
+        Uncertain(
+            "params.disturbance.slosh_damping", low=0.005, high=0.03, doc="slosh damping ratio ζ"
+        ),
+        Uncertain(
+            "params.disturbance.q_max",
+            low=25.0e3,
+            high=40.0e3,
+            unit="Pa",
+            doc="maximum dynamic pressure",
+        ),
         Uncertain("params.disturbance.t_max_q", low=45.0, high=75.0, unit="s", doc="time of max-q"),
-        Uncertain("aero.width", low=0.7, high=1.0,
-                  doc="q pulse half-width / t_max_q (q = 0 at lift-off)"),
-        *_per_axis("params.disturbance.cm", (0.003, 0.15, 0.15),
-                   doc="steady aerodynamic moment coefficient"),
+        Uncertain(
+            "aero.width", low=0.7, high=1.0, doc="q pulse half-width / t_max_q (q = 0 at lift-off)"
+        ),
+        *_per_axis(
+            "params.disturbance.cm",
+            (0.003, 0.15, 0.15),
+            doc="steady aerodynamic moment coefficient",
+        ),
         *_per_axis("gust.amp", (0.05, 0.05, 0.05), low=0.0, doc="gust amplitude in C_m"),
         *_per_axis("gust.phase", (_TWO_PI,) * 3, low=0.0, unit="rad", doc="gust phase"),
-        Uncertain("params.disturbance.gust_freq", low=0.3, high=3.0, unit="rad/s",
-                  doc="gust frequency"),
+        Uncertain(
+            "params.disturbance.gust_freq", low=0.3, high=3.0, unit="rad/s", doc="gust frequency"
+        ),
     ),
     finish=_finish,
 )
@@ -206,9 +262,17 @@ The paper's sinusoid stays; the controller's ``model`` is never changed.
 sample = DISPERSION  # sample(key, sc) -> sc, the registered sampler
 
 
-scenarios.register("lv-multi-fault", multi_fault, sample,
-                   "paper A §3.1: launch vehicle, booster 4 / core 1 bias at 20 s, booster 2 "
-                   "50 % loss at 40 s (60 s, 1 ms)")
-scenarios.register("lv-timevarying-fault", timevarying_fault, sample,
-                   "paper A §3.2: launch vehicle, booster 3 bias 3 deg + 0.5 deg sin(0.5 t) "
-                   "from 20 s (60 s, 1 ms)")
+scenarios.register(
+    "lv-multi-fault",
+    multi_fault,
+    sample,
+    "paper A §3.1: launch vehicle, booster 4 / core 1 bias at 20 s, booster 2 "
+    "50 % loss at 40 s (60 s, 1 ms)",
+)
+scenarios.register(
+    "lv-timevarying-fault",
+    timevarying_fault,
+    sample,
+    "paper A §3.2: launch vehicle, booster 3 bias 3 deg + 0.5 deg sin(0.5 t) "
+    "from 20 s (60 s, 1 ms)",
+)

@@ -154,7 +154,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         u = jnp.where(alive, u_new, u)
         held = (jnp.where(alive, u_cmd, jnp.zeros_like(u_cmd)), astate)
         (k, x, u, acc, fail), recs = jax.lax.scan(
-            lambda c, _: integration_step(c, log_cstate, log, held), (k, x, u, acc, fail), length=kc)
+            lambda c, _: integration_step(c, log_cstate, log, held), (k, x, u, acc, fail), length=kc
+        )
         return (k, x, cstate, astate, u, acc, fail), recs
 
     def flat_periods(c, m):
@@ -173,8 +174,15 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
             rest = m
         return flat_periods(c, rest) if rest else c
 
-    carry0 = (jnp.zeros((), jnp.int32), x0, cstate0, astate0, jnp.zeros_like(u_probe), acc0,
-              jnp.full((), -1, jnp.int32))
+    carry0 = (
+        jnp.zeros((), jnp.int32),
+        x0,
+        cstate0,
+        astate0,
+        jnp.zeros_like(u_probe),
+        acc0,
+        jnp.full((), -1, jnp.int32),
+    )
 
     log = None
     if log_every is None:
@@ -224,12 +232,19 @@ def simulate(sc: Scenario, log_every: int | None = 1, metrics=None) -> Trajector
     res = _rollout_jit(sc, metrics, n_log)
     log = jax.tree_util.tree_map(np.asarray, res.log)
     return Trajectory(
-        t=log["t"], x=log["x"], u=log["u"], e=log["e"], r=log["r"], s=log.get("s"), ref=log["ref"],
-        u_cmd=log["u_cmd"], actuator=log["actuator"],
-        metrics=jax.tree_util.tree_map(np.asarray, res.metrics), fail_step=int(res.fail_step),
+        t=log["t"],
+        x=log["x"],
+        u=log["u"],
+        e=log["e"],
+        r=log["r"],
+        s=log.get("s"),
+        ref=log["ref"],
+        u_cmd=log["u_cmd"],
+        actuator=log["actuator"],
+        metrics=jax.tree_util.tree_map(np.asarray, res.metrics),
+        fail_step=int(res.fail_step),
         scenario=sc,
     )
 
 
 _rollout_jit = jax.jit(rollout, static_argnames=("metrics", "log_every"))
-

@@ -152,6 +152,7 @@ class Scenario:
 
     def astype(self, dtype) -> Scenario:
         """Cast every floating leaf to ``dtype`` (float32 default, float64 for reference checks)."""
+
         def cast(x):
             x = jnp.asarray(x)
             if x.dtype == jnp.uint32:  # key data
