@@ -34,6 +34,21 @@ def test_sample_identical_across_batch_sizes():
         np.testing.assert_array_equal(alone[j][0].x_final[0], res100.x_final[i])
 
 
+def test_chattering_arm_sample_identical_across_batch_sizes():
+    """The arm's sign-switched loop amplifies one-ulp differences: the block-shaped batches keep
+    every sample bit-identical, across a block boundary too."""
+    import jaxsmc as js
+
+    sc = js.scenarios.get("flexarm-tracking", controller="smc", t_final=0.3)
+    samp = js.scenarios.sampler("flexarm-tracking")
+    big, _ = run_batch(sc, samp, KEY, np.arange(300))
+    for idx in ([0], [5, 6, 7], [298, 299]):
+        small, _ = run_batch(sc, samp, KEY, np.asarray(idx))
+        np.testing.assert_array_equal(small.x_final, big.x_final[idx])
+        for name in small.metrics:
+            np.testing.assert_array_equal(small.metrics[name], big.metrics[name][idx])
+
+
 def test_monte_carlo_chunked_equals_unchunked(tmp_path):
     full = js.monte_carlo(toy.scenario(), n=10, seed=1, sampler=toy.sampler, progress=False)
     chunked = js.monte_carlo(
@@ -121,7 +136,12 @@ _DEVICE_SCRIPT = textwrap.dedent("""
     from jaxsmc.sim.batch import run_batch
     assert len(jax.local_devices()) == int(sys.argv[1])
     res, _ = run_batch(toy.scenario(), toy.sampler, jax.random.key(7), np.arange(13))
-    np.savez(sys.argv[2], x=res.x_final, iae=res.metrics["iae"], fail=res.fail_step)
+    import jaxsmc as js
+    arm = js.scenarios.get("flexarm-tracking", controller="smc", t_final=0.2)
+    res2, _ = run_batch(arm, js.scenarios.sampler("flexarm-tracking"), jax.random.key(7),
+                        np.arange(5))
+    np.savez(sys.argv[2], x=res.x_final, iae=res.metrics["iae"], fail=res.fail_step,
+             arm=res2.x_final)
 """)
 
 
@@ -140,7 +160,7 @@ def test_sharded_equals_single_device(tmp_path, devices):
             timeout=300,
         )
         out[d] = np.load(path)
-    for k in ("x", "iae", "fail"):
+    for k in ("x", "iae", "fail", "arm"):
         np.testing.assert_array_equal(out[1][k], out[devices][k])
     res, _ = _run(range(13))
     np.testing.assert_array_equal(res.x_final, out[1]["x"])

@@ -58,24 +58,35 @@ def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=None, log_ever
     return jax.vmap(per_gains)(gains)
 
 
+#: Samples per device in one call of the compiled batch. Every batch runs as whole blocks of this
+#: shape, so sample i meets the same compiled code at any batch size or device count: XLA's fusion
+#: (and with it FMA contraction and rounding) depends on the array shape, and a chattering closed
+#: loop amplifies a one-ulp difference into a visibly different trajectory.
+BLOCK = 256
+
+
 def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=None):
     """``batch_rollout`` sharded over ``devices`` (default: all local ones); host NumPy results.
 
-    The batch is padded (repeating the last index; dropped afterwards) to a multiple of the device
-    count, and to at least two samples per device: XLA compiles a batch of one as scalar code,
-    whose float rounding can differ from the vectorised code in the last bit.
+    The samples run in blocks of ``BLOCK`` per device (the last block padded by repeating the last
+    index; padding is dropped), so the result of sample i is bit-identical whatever the batch
+    size, chunking or number of devices.
     """
     devices = list(devices if devices is not None else jax.local_devices())
     indices = np.asarray(indices, dtype=np.int32)
     n = indices.shape[0]
-    nd = len(devices)
-    pad = max(n, 2 * nd) - n
-    pad += (-(n + pad)) % nd
+    block = BLOCK * len(devices)
+    pad = (-n) % block
     padded = np.concatenate([indices, np.repeat(indices[-1:], pad)]) if pad else indices
     if len(devices) > 1:
         mesh = Mesh(np.array(devices), ("batch",))
-        idx = jax.device_put(jnp.asarray(padded), NamedSharding(mesh, PartitionSpec("batch")))
+        place = NamedSharding(mesh, PartitionSpec("batch"))
     else:
-        idx = jax.device_put(jnp.asarray(padded), devices[0])
-    res, inputs = batch_rollout(sc, sampler, key, idx, metrics=metrics, log_every=log_every)
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], (res, inputs))
+        place = devices[0]
+    parts = []
+    for start in range(0, padded.shape[0], block):
+        idx = jax.device_put(jnp.asarray(padded[start : start + block]), place)
+        parts.append(batch_rollout(sc, sampler, key, idx, metrics=metrics, log_every=log_every))
+    host = [jax.tree_util.tree_map(np.asarray, part) for part in parts]
+    merged = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *host)
+    return jax.tree_util.tree_map(lambda a: a[:n], merged)
