@@ -6,18 +6,10 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
-from jaxsmc.montecarlo import MonteCarloResult, monte_carlo
+from jaxsmc.montecarlo import monte_carlo
 from jaxsmc.stats import paired_difference
 
 __all__ = ["compare", "Comparison"]
-
-
-def _scalar(mc: MonteCarloResult, metric: str) -> np.ndarray:
-    if metric not in mc.metrics:
-        raise ValueError(f"unknown metric {metric!r}; metrics are {sorted(mc.metrics)}")
-    return np.asarray(mc.metrics[metric], dtype=np.float64).reshape(mc.n, -1).sum(axis=1)
 
 
 @dataclasses.dataclass
@@ -37,7 +29,7 @@ class Comparison:
             if name == self.baseline:
                 continue
             ok = ~mc.failed & ~base.failed
-            out[name] = paired_difference(_scalar(mc, metric)[ok], _scalar(base, metric)[ok], level)
+            out[name] = paired_difference(mc.total(metric)[ok], base.total(metric)[ok], level)
         return out
 
     def paired_success(self, level: float = 0.95) -> dict:
@@ -57,7 +49,7 @@ class Comparison:
         ]
         paired = self.paired(metric)
         for name, mc in self.results.items():
-            v = _scalar(mc, metric)[~mc.failed]
+            v = mc.total(metric)[~mc.failed]
             if name == self.baseline:
                 rows.append(f"| {name} | {mc.success.mean():.3f} | {v.mean():.4g} | (baseline) | |")
             else:

@@ -76,6 +76,12 @@ class MonteCarloResult:
     def params(self) -> dict:
         return self.inputs
 
+    def total(self, metric: str) -> np.ndarray:
+        """Per-sample ``metric`` summed over its components (error axes), shape (n,)."""
+        if metric not in self.metrics:
+            raise ValueError(f"unknown metric {metric!r}; metrics are {sorted(self.metrics)}")
+        return np.asarray(self.metrics[metric], dtype=np.float64).reshape(self.n, -1).sum(axis=1)
+
     def summary(self) -> dict:
         """Statistics of every metric over the samples that did not diverge, plus the success rate.
 

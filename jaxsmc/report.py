@@ -99,10 +99,6 @@ def _log_interval(sc, points: int) -> int:
     return n
 
 
-def _scalar(mc, metric):
-    return np.asarray(mc.metrics[metric], dtype=np.float64).reshape(mc.n, -1).sum(axis=1)
-
-
 def write_report(
     results,
     out,
@@ -136,7 +132,7 @@ def write_report(
 
     fig, axes = new_figure(1, 2, width=11, row_height=3.2, sharex=False)
     for mc in results:
-        v = _scalar(mc, metric)[~mc.failed]
+        v = mc.total(metric)[~mc.failed]
         if v.size:
             axes[0, 0].hist(v, bins=40, histtype="step", label=mc.controller)
             axes[0, 1].plot(np.sort(v), np.arange(1, v.size + 1) / v.size, label=mc.controller)
@@ -175,7 +171,7 @@ def write_report(
     # Metric against the inputs it depends on most (by rank correlation), for the first controller.
     inputs = input_table(first)
     ok = ~first.failed
-    m0 = _scalar(first, metric)
+    m0 = first.total(metric)
     rho = {k: spearman(v[ok], m0[ok]) for k, v in inputs.items() if ok.sum() > 2}
     top = sorted(rho, key=lambda k: -abs(rho[k]))[:3]
     if top:
@@ -184,11 +180,11 @@ def write_report(
             for mc in results:
                 okc = ~mc.failed
                 ax.scatter(
-                    inputs[k][okc], _scalar(mc, metric)[okc], s=4, alpha=0.4, label=mc.controller
+                    inputs[k][okc], mc.total(metric)[okc], s=4, alpha=0.4, label=mc.controller
                 )
             ax.set_xlabel(k)
             ax.set_ylabel(metric.upper())
-            if all((_scalar(mc, metric)[~mc.failed] > 0).all() for mc in results):
+            if all((mc.total(metric)[~mc.failed] > 0).all() for mc in results):
                 ax.set_yscale("log")  # metrics span decades across controllers
             ax.set_title(f"Spearman ρ = {rho[k]:+.2f} ({first.controller})", fontsize=9)
             ax.grid(alpha=0.3)
@@ -210,7 +206,7 @@ def write_report(
 
     for mc in results:
         s = summaries[mc.controller]
-        v = _scalar(mc, metric)[~mc.failed]
+        v = mc.total(metric)[~mc.failed]
         q = np.percentile(v, [50, 95, 99]) if v.size else [np.nan] * 3
         lo, hi = s["success"]["wilson95"]
         clo, chi = clopper_pearson_interval(s["success"]["count"], mc.n)

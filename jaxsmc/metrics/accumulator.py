@@ -19,6 +19,7 @@ Every metric is a frozen (hashable, static) dataclass holding only settings, wit
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 from typing import Any, ClassVar
@@ -59,29 +60,29 @@ def concrete_float(value):
     return float(value)
 
 
-class Metric:
-    """Base class of every metric. Subclasses are frozen dataclasses of static settings and define
-    ``name``, ``init``, ``_update`` (the raw fold; ``update`` casts it back to the accumulator's
-    dtypes), ``finalize`` and ``evaluate`` (the pure form)."""
+class Metric(abc.ABC):
+    """Abstract base of every metric. Subclasses are frozen dataclasses of static settings and
+    define ``name``, ``init``, ``_update`` (the raw fold; ``update`` casts it back to the
+    accumulator's dtypes), ``finalize`` and ``evaluate`` (the pure form)."""
 
     name: ClassVar[str] = ""
 
-    def init(self, n_e: int, n_u: int, dtype) -> Any:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def init(self, n_e: int, n_u: int, dtype) -> Any: ...
 
-    def _update(self, acc, k, t, e, r, u, dt):
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _update(self, acc, k, t, e, r, u, dt): ...
 
     def update(self, acc, k, t, e, r, u, dt):
         """Fold sample ``k`` (time ``t``, error ``e``, command ``r``, control ``u``) in ``acc``."""
         dtf = concrete_float(dt)  # a Python float is weakly typed: no promotion of float32 signals
         return _cast_like(self._update(acc, k, t, e, r, u, dt if dtf is None else dtf), acc)
 
-    def finalize(self, acc, n_steps: int, dt: float) -> dict[str, jax.Array]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def finalize(self, acc, n_steps: int, dt: float) -> dict[str, jax.Array]: ...
 
-    def evaluate(self, t, e, r, u, dt) -> dict[str, jax.Array]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def evaluate(self, t, e, r, u, dt) -> dict[str, jax.Array]: ...
 
 
 def _merge(dicts, names) -> dict[str, jax.Array]:
