@@ -1,6 +1,7 @@
 """jaxsmc: JAX batch simulation of sliding-mode control for Monte-Carlo robustness studies.
 
 import jaxsmc as js
+js.use_cpu_cores()  # one XLA host device per core, before the first JAX computation
 sc = js.scenarios.get("flexarm-regulation", controller="asosmc")
 tr = js.simulate(sc)
 mc = js.monte_carlo(sc, n=1024, seed=0)
@@ -10,6 +11,7 @@ __version__ = "0.1.0"
 
 from jaxsmc import scenarios  # noqa: E402
 from jaxsmc.compare import Comparison, compare  # noqa: E402
+from jaxsmc.cpu import use_cpu_cores  # noqa: E402
 from jaxsmc.dispersion import Dispersion, Uncertain  # noqa: E402
 from jaxsmc.montecarlo import MonteCarloResult, monte_carlo  # noqa: E402
 from jaxsmc.sensitivity import sensitivity  # noqa: E402
@@ -32,4 +34,5 @@ __all__ = [
     "Uncertain",
     "sensitivity",
     "worst_case",
+    "use_cpu_cores",
 ]

@@ -233,6 +233,14 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    p.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="CPU host devices the batches are sharded over (default: one per core, or what "
+        "JAX_NUM_CPU_DEVICES / XLA_FLAGS ask for); results do not depend on it",
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sub.add_parser("list", help="list the scenarios and their controllers").set_defaults(
@@ -322,12 +330,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _use_cpu_cores(n):
+    from jaxsmc.cpu import use_cpu_cores
+
+    try:
+        use_cpu_cores(n)
+    except RuntimeError as err:  # called in-process after JAX started (a notebook)
+        if n is not None:
+            raise ValueError(str(err)) from None
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "resume", False) and not args.out:
         print("jaxsmc: error: --resume needs --out DIR", file=sys.stderr)
         return 2
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        print(f"jaxsmc: error: --cpu-devices must be >= 1, got {args.cpu_devices}", file=sys.stderr)
+        return 2
     try:
+        _use_cpu_cores(args.cpu_devices)
         return args.fn(args)
     except ValueError as err:  # bad input: one line, exit 2
         print(f"jaxsmc: error: {err}", file=sys.stderr)

@@ -25,6 +25,8 @@ import numpy as np
 
 import jaxsmc as js
 
+js.use_cpu_cores()  # one XLA host device per core: run_batch shards the samples over them
+
 SMOKE = bool(os.environ.get("JAXSMC_SMOKE"))
 T_FINAL = 1.0 if SMOKE else 10.0
 N_SAMPLES = 8 if SMOKE else 512

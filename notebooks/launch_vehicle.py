@@ -26,6 +26,8 @@ import numpy as np
 import jaxsmc as js
 from jaxsmc.plants import launch_vehicle as lv
 
+js.use_cpu_cores()  # one XLA host device per core: run_batch shards the samples over them
+
 SMOKE = bool(os.environ.get("JAXSMC_SMOKE"))
 T_FINAL = 22.0 if SMOKE else 60.0
 N_SAMPLES = 8 if SMOKE else 256

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsmc.cpu import use_cpu_cores
+
 
 def parse_args(description: str, default_out: str, extra=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=description)
@@ -20,6 +22,7 @@ def parse_args(description: str, default_out: str, extra=None) -> argparse.Names
     if extra is not None:
         extra(p)
     args = p.parse_args()
+    use_cpu_cores()  # every core for the batches; results do not depend on the device count
     args.out = Path(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     return args

@@ -24,8 +24,8 @@ from _common import md_table, parse_args, write_json  # noqa: E402
 from jaxsmc.bench import harness  # noqa: E402
 
 IMPL_LABELS = {
-    "jaxsmc": "jaxsmc (batch_rollout)",
-    "jaxsmc_chunked": "jaxsmc, chunks of 1024",
+    "jaxsmc": "jaxsmc run_batch (the Monte-Carlo path)",
+    "jaxsmc_vmap": "jaxsmc batch_rollout, one vmap of N",
     "numpy_loop": "per-sample NumPy loop",
     "numpy_vectorized": "NumPy vectorised",
     "numba": "Numba prange",
@@ -43,8 +43,7 @@ def _plans(args):
             max_steps=200,
             repeats=1,
             float64_n={},
-            chunk=32,
-            chunk_from=64,
+            vmap_ns={"lv": (64,)},
             ref_sizes={
                 "numpy_loop": (1, 0.01, "float64"),
                 "numpy_vectorized": (64, 0.01, "float32"),
@@ -63,7 +62,7 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
     names = []
     for loop, r in res["loops"].items():
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        for impl in ("jaxsmc", "jaxsmc_chunked"):
+        for impl in ("jaxsmc", "jaxsmc_vmap"):
             pts = sorted((int(n), v) for n, v in r["throughput"].get(impl, {}).items())
             if pts:
                 ax.plot(
@@ -99,10 +98,12 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
     for loop, r in res["loops"].items():
         pts = sorted((int(n), v) for n, v in r["peak_rss_mb"].items())
         a1.plot(*zip(*pts, strict=True), "o-", label=f"{loop} peak RSS")
+        one_vmap = r.get("jaxsmc_vmap", {})
         temp = sorted(
-            (int(n), v["xla_temp_mb"] + v["xla_args_out_mb"]) for n, v in r["jaxsmc"].items()
+            (int(n), v["xla_temp_mb"] + v["xla_args_out_mb"]) for n, v in one_vmap.items()
         )
-        a1.plot(*zip(*temp, strict=True), "x--", label=f"{loop} XLA buffers")
+        if temp:
+            a1.plot(*zip(*temp, strict=True), "x--", label=f"{loop} XLA buffers, one vmap of N")
     a1.set_xscale("log", base=2)
     a1.set_yscale("log")
     a1.set_xlabel("samples N")
@@ -226,8 +227,8 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
         ]
         out += [md_table(["N", "sample-steps/s", "compile s", "peak RSS MB", "steps"], rows), ""]
         rows = []
-        for n, v in r["throughput"].get("jaxsmc_chunked", {}).items():
-            rows.append(["jaxsmc, chunks of 1024 (proposed)", n, f"{v:.3g}", ""])
+        for n, v in r["throughput"].get("jaxsmc_vmap", {}).items():
+            rows.append([IMPL_LABELS["jaxsmc_vmap"], n, f"{v:.3g}", ""])
         for impl in harness.REF_IMPLS:
             if impl in r["throughput"]:
                 t = r["references"]["timing"][impl]
@@ -241,6 +242,9 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
                     ]
                 )
         out += [md_table(["implementation", "N", "sample-steps/s", "jaxsmc@8192 ×"], rows), ""]
+        if r.get("ratios_vmap"):
+            vr = ", ".join(f"{k} {v:.3g}×" for k, v in r["ratios_vmap"].items())
+            out += [f"One vmap of 8 192 (batch_rollout) over each reference: {vr}.", ""]
         checks = r.get("references", {}).get("check", {})
         crow = [
             [
@@ -359,13 +363,16 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
 
 
 def _flags_sweep(p) -> list[dict]:
-    """jaxsmc at N = 8192 under XLA's defaults (one host device), with one device per core, and
-    with the plan's flags (one device per core, YNNPACK fusions off)."""
+    """jaxsmc at N = 8192 under XLA's defaults (one host device), with one device per core (the
+    plan's setting, as ``use_cpu_cores``), and with XLA's YNNPACK fusions off as well."""
     steps = harness._steps_for(p, harness.REF_N)
     configs = (
         ("XLA defaults, 1 device", ""),
-        (f"{p.devices} devices", f"--xla_force_host_platform_device_count={p.devices}"),
-        (f"{p.devices} devices, YNNPACK fusions off", harness.cpu_xla_flags(p.devices)),
+        (f"{p.devices} devices", harness.cpu_xla_flags(p.devices)),
+        (
+            f"{p.devices} devices, YNNPACK fusions off",
+            f"{harness.cpu_xla_flags(p.devices)} --xla_cpu_experimental_ynn_fusion_type=",
+        ),
     )
     rows = []
     for loop in ("lv", "flexarm"):

@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -68,19 +67,6 @@ def test_step_cost_counts_one_closed_loop_step():
     assert costs["lv"]["transcendentals"] >= 16
 
 
-def test_chunked_runner_matches_batch_rollout():
-    from jaxsmc.sim.batch import batch_rollout
-
-    sc, sampler = harness.LOOPS["flexarm"].build(0.05)
-    key, idx = jax.random.key(3), jnp.arange(8, dtype=jnp.int32)
-    a, _ = batch_rollout(sc, sampler, key, idx, metrics=harness.BENCH_METRICS)
-    b, _ = harness.chunked_batch_rollout(
-        sc, sampler, key, idx, metrics=harness.BENCH_METRICS, chunk=4
-    )
-    for k in a.metrics:
-        np.testing.assert_allclose(b.metrics[k], a.metrics[k], rtol=1e-6, err_msg=k)
-
-
 def test_gpu_plan_is_sized_for_a_million_samples():
     p = harness.plan(gpu=True)
     assert max(p.ns["lv"]) >= 10**6 and p.gpu and p.devices == 1
@@ -107,6 +93,9 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
             assert thr[impl] > 0 and r["ratios"][impl] > 0
         assert 0 < r["roofline_fraction"] < 1
         assert set(r["compile_s"]) == set(r["peak_rss_mb"]) == set(thr["jaxsmc"])
+    lv = res["loops"]["lv"]
+    assert lv["throughput"]["jaxsmc_vmap"]["8192"] > 0 and lv["ratios_vmap"]["numba"] > 0
+    assert lv["jaxsmc"]["8192"]["runner"] == "run_batch"
 
 
 @pytest.mark.slow
@@ -126,6 +115,7 @@ def test_benchmarks_study_smoke(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["loops"]["lv"]["references"]["check"]["numpy_loop"]["ok"]
+    assert res["loops"]["lv"]["throughput"]["jaxsmc_vmap"]["64"] > 0
     assert "## Targets" in (tmp_path / "report.md").read_text()
     for png in ("throughput_lv.png", "memory.png"):
         assert (tmp_path / png).stat().st_size > 10_000

@@ -32,7 +32,6 @@ import statistics
 import subprocess
 import sys
 import time
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -42,8 +41,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsmc import scenarios
 from jaxsmc.controllers import adaptive_sta
+from jaxsmc.cpu import cores
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.sim.batch import _one, batch_rollout, draw
+from jaxsmc.sim.batch import batch_rollout, block_size, draw, run_batch
 from jaxsmc.sim.rollout import rollout
 
 __all__ = [
@@ -65,7 +65,6 @@ __all__ = [
     "horizon_sweep",
     "rules_sweep",
     "cpu_xla_flags",
-    "chunked_batch_rollout",
 ]
 
 REF_IMPLS = ("numpy_loop", "numpy_vectorized", "numba")
@@ -323,34 +322,13 @@ def _timed(fn, repeats: int) -> list[float]:
     return out
 
 
-def _chunked(sc, sampler, key, indices, metrics, chunk):
-    def one(i):
-        return _one(sc, sampler, key, i, metrics, None)
-
-    if chunk >= indices.shape[0]:
-        return jax.vmap(one)(indices)
-    return jax.lax.map(one, indices, batch_size=chunk)
-
-
-@partial(jax.jit, static_argnames=("sampler", "metrics", "chunk", "mesh"))
-def chunked_batch_rollout(sc, sampler, key, indices, metrics, chunk, mesh=None):
-    """``batch_rollout`` run ``chunk`` samples at a time (``lax.map`` with ``batch_size``), on each
-    device's shard of ``indices`` when a ``mesh`` is given: a chunk's per-step working set stays
-    in cache (the change proposed for ``sim.batch``)."""
-    if mesh is None:
-        return _chunked(sc, sampler, key, indices, metrics, chunk)
-    spec = PartitionSpec("batch")
-    return jax.shard_map(
-        lambda i: _chunked(sc, sampler, key, i, metrics, chunk),
-        mesh=mesh,
-        in_specs=spec,
-        out_specs=spec,
-        check_vma=False,
-    )(indices)
-
-
 def _task_jaxsmc(spec: dict) -> dict:
-    """jaxsmc ``batch_rollout`` at one N: trace, compile, repeated runs, memory, cost, matmul."""
+    """jaxsmc at one N: trace, compile, repeated runs, memory, cost, matmul.
+
+    ``runner`` "run_batch" (default): what ``monte_carlo`` runs, fixed blocks of ``block_size``
+    samples per device, the last one padded (compile time is that of one block's program);
+    "vmap": one ``batch_rollout`` of exactly N samples.
+    """
     dtype = jnp.float64 if spec.get("float64") else jnp.float32
     base_rss = _rss_mb()
     loop = LOOPS[spec["loop"]]
@@ -358,23 +336,27 @@ def _task_jaxsmc(spec: dict) -> dict:
     sc, sampler = loop.build(t_final, spec.get("rules"))
     sc = sc.astype(dtype)
     devices = jax.local_devices()
-    nd = len(devices) if n % len(devices) == 0 else 1
-    idx = jnp.arange(n, dtype=jnp.int32)
+    runner = spec.get("runner", "run_batch")
+    if runner == "run_batch":
+        nd, n_program = len(devices), block_size(devices[0]) * len(devices)
+    else:
+        nd = len(devices) if n % len(devices) == 0 else 1
+        n_program = n
+    idx = jnp.arange(n_program, dtype=jnp.int32)
     mesh = Mesh(np.array(devices), ("batch",)) if nd > 1 else None
     if mesh is not None:
         idx = jax.device_put(idx, NamedSharding(mesh, PartitionSpec("batch")))
     key = jax.random.key(0)
-    runner = batch_rollout if not spec.get("chunk") else chunked_batch_rollout
-    extra = {"chunk": int(spec["chunk"]), "mesh": mesh} if spec.get("chunk") else {}
     t0 = time.perf_counter()
-    lowered = runner.lower(sc, sampler, key, idx, metrics=BENCH_METRICS, **extra)
+    lowered = batch_rollout.lower(sc, sampler, key, idx, metrics=BENCH_METRICS)
     t1 = time.perf_counter()
     compiled = lowered.compile()
     t2 = time.perf_counter()
     mem = compiled.memory_analysis()
     out = {
         "n": n,
-        "chunk": spec.get("chunk"),
+        "runner": runner,
+        "samples_per_program": n_program,
         "t_final": t_final,
         "n_steps": sc.n_steps,
         "dtype": str(np.dtype(dtype)),
@@ -401,8 +383,19 @@ def _task_jaxsmc(spec: dict) -> dict:
             time.sleep(0.05)
         out.update(peak_rss_mb=_rss_mb(), finished=bool(leaf.is_ready()))
         return out
-    jax.block_until_ready(compiled(sc, key, idx))  # warm-up (first execution allocates)
-    runs = _timed(lambda: jax.block_until_ready(compiled(sc, key, idx)), int(spec["repeats"]))
+    if runner == "run_batch":
+        host_idx = np.arange(n)
+
+        def go():
+            run_batch(sc, sampler, key, host_idx, metrics=BENCH_METRICS)  # results on the host
+
+    else:
+
+        def go():
+            jax.block_until_ready(compiled(sc, key, idx))
+
+    go()  # warm-up (first execution allocates; run_batch's jit cache compiles its block here)
+    runs = _timed(go, int(spec["repeats"]))
     out.update(
         run_s=runs,
         run_s_median=statistics.median(runs),
@@ -465,14 +458,10 @@ _TASKS = {"jaxsmc": _task_jaxsmc, "references": _task_references}
 
 
 def cpu_xla_flags(devices: int) -> str:
-    """The XLA flags the jaxsmc runs use on a CPU host: one host device per core (``run_batch``
-    shards the samples over them; XLA:CPU runs one program per device in parallel, while a single
-    device's loop kernels mostly stay on one thread) and XLA's YNNPACK fusions off (they take the
-    fuzzy basis's small per-sample matrix product, measured ~20 % slower than XLA's own loops)."""
-    flags = ["--xla_cpu_experimental_ynn_fusion_type="]
-    if devices > 1:
-        flags.insert(0, f"--xla_force_host_platform_device_count={devices}")
-    return " ".join(flags)
+    """The XLA flags of the jaxsmc children on a CPU host: one host device per core, as
+    ``jaxsmc.use_cpu_cores`` gives the command line, the studies and the notebooks (``run_batch``
+    shards the samples over them; a single device's loop kernels stay on one thread)."""
+    return f"--xla_force_host_platform_device_count={devices}" if devices > 1 else ""
 
 
 def _child_env(
@@ -523,9 +512,9 @@ class Plan:
     clipped to [``min_steps``, ``max_steps``]); ``ref_sizes``: (N, t_final, dtype) per reference;
     ``repeats``; ``float64_n``: {loop: size of its float64 jaxsmc run}; ``devices``:
     host devices of the jaxsmc children (CPU); ``gpu``: the run is on an accelerator;
-    ``references``: time the references too; ``chunk``: also time jaxsmc at N ≥ ``chunk_from``
-    run in chunks of this many samples per device (``chunked_batch_rollout``; None: skip);
-    ``ref_by_n``: {reference: ((N, horizon s), ...)} further sizes to time it at.
+    ``references``: time the references too; ``vmap_ns``: {loop: sizes at which one
+    ``batch_rollout`` of exactly N is timed too, next to ``run_batch``'s blocks}; ``ref_by_n``:
+    {reference: ((N, horizon s), ...)} further sizes to time it at.
     """
 
     ns: dict
@@ -538,22 +527,14 @@ class Plan:
     devices: int
     gpu: bool = False
     references: bool = True
-    chunk: int | None = 1024
-    chunk_from: int = REF_N
+    vmap_ns: dict = dataclasses.field(default_factory=dict)
     ref_by_n: dict = dataclasses.field(default_factory=dict)
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
 
 
 def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> Plan:
     """The quick plan (``jaxsmc bench --quick``, ~1-2 min on 2 cores), the full one, or the GPU
     one (jaxsmc up to 2²⁰ ≈ 10⁶ samples; references on the host CPU as usual)."""
-    devices = _cores() if devices is None else devices
+    devices = cores() if devices is None else devices
     if gpu:
         ns = (1, 1024, 8192, 65536, 262144, 1048576)
         return Plan(
@@ -566,7 +547,7 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
             float64_n={"lv": 65536, "flexarm": 65536},
             devices=1,
             gpu=True,
-            chunk=None,
+            vmap_ns={"lv": (8192, 65536), "flexarm": (8192, 65536)},
         )
     if quick:
         return Plan(
@@ -578,8 +559,7 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
             repeats=3,
             float64_n={"lv": REF_N},
             devices=devices,
-            chunk=1024,
-            chunk_from=65536,
+            vmap_ns={"lv": (REF_N,)},
         )
     ns = (1, 64, 1024, 8192, 65536)
     sweep = tuple((n, float(np.clip(round(2e6 / n) * 1e-3, 0.03, 0.5))) for n in ns[1:])
@@ -592,6 +572,7 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
         repeats=5,
         float64_n={"lv": REF_N, "flexarm": REF_N},
         devices=devices,
+        vmap_ns={"lv": ns, "flexarm": ns},
         ref_by_n={"numpy_vectorized": sweep, "numba": sweep},
     )
 
@@ -636,7 +617,7 @@ def machine() -> dict:
         numba_version = None
     return {
         "cpu": cpu,
-        "cores": _cores(),
+        "cores": cores(),
         "memory_gb": mem_gb,
         "platform": platform.platform(),
         "python": platform.python_version(),
@@ -671,12 +652,12 @@ def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
                 "cost": n == REF_N,
                 "matmul": n == REF_N,
             }
-            progress(f"[bench] {name}: jaxsmc N={n} ({steps} steps)")
+            progress(f"[bench] {name}: jaxsmc run_batch N={n} ({steps} steps)")
             res["jaxsmc"][str(n)] = _spawn("jaxsmc", spec, p.devices)
-            if p.chunk and n > p.chunk and n >= p.chunk_from:
-                progress(f"[bench] {name}: jaxsmc N={n} in chunks of {p.chunk} (proposed)")
-                res.setdefault("jaxsmc_chunked", {})[str(n)] = _spawn(
-                    "jaxsmc", {**spec, "chunk": p.chunk, "cost": False, "matmul": False}, p.devices
+            if n in p.vmap_ns.get(name, ()):
+                progress(f"[bench] {name}: jaxsmc one vmap of N={n}")
+                res.setdefault("jaxsmc_vmap", {})[str(n)] = _spawn(
+                    "jaxsmc", {**spec, "runner": "vmap", "cost": False, "matmul": False}, p.devices
                 )
         n64 = p.float64_n.get(name)
         if n64:
@@ -690,6 +671,7 @@ def run(p: Plan | None = None, loops=("lv", "flexarm"), progress=print) -> dict:
                     "t_final": steps * 1e-3,
                     "repeats": p.repeats,
                     "float64": True,
+                    "runner": "run_batch",
                 },
                 p.devices,
             )
@@ -721,14 +703,21 @@ def horizon_sweep(
 ) -> list[dict]:
     """Compile time and peak memory against the horizon at ``n`` samples (one child each; a run
     still going after ``max_wait_s`` has its RSS sampled in flight: buffers exist from launch)."""
-    devices = _cores() if devices is None else devices
+    devices = cores() if devices is None else devices
     rows = []
     for t in horizons:
         progress(f"[bench] {loop}: memory at N={n}, horizon {t:g} s")
         rows.append(
             _spawn(
                 "jaxsmc",
-                {"loop": loop, "n": n, "t_final": float(t), "repeats": 1, "max_wait_s": max_wait_s},
+                {
+                    "loop": loop,
+                    "n": n,
+                    "t_final": float(t),
+                    "repeats": 1,
+                    "max_wait_s": max_wait_s,
+                    "runner": "vmap",
+                },
                 devices,
             )
         )
@@ -740,7 +729,7 @@ def rules_sweep(
 ) -> list[dict]:
     """Launch-vehicle throughput, compile time and cost per sample-step against the fuzzy rule
     count m of ``adaptive-sta``."""
-    devices = _cores() if devices is None else devices
+    devices = cores() if devices is None else devices
     rows = []
     for m in rules:
         progress(f"[bench] lv: {m} fuzzy rules, N={n}")
@@ -768,8 +757,8 @@ def _summarise(res: dict) -> dict:
     """Add the headline keys: throughput, ratios, roofline_fraction, compile_s, peak_rss_mb."""
     jx = res["jaxsmc"]
     thr = {"jaxsmc": {n: r["throughput"] for n, r in jx.items()}}
-    if "jaxsmc_chunked" in res:
-        thr["jaxsmc_chunked"] = {n: r["throughput"] for n, r in res["jaxsmc_chunked"].items()}
+    if "jaxsmc_vmap" in res:
+        thr["jaxsmc_vmap"] = {n: r["throughput"] for n, r in res["jaxsmc_vmap"].items()}
     refs = res.get("references", {}).get("timing", {})
     for impl in REF_IMPLS:
         if impl in refs:
@@ -779,6 +768,8 @@ def _summarise(res: dict) -> dict:
         by_n[impl].update({n: t["throughput"] for n, t in rows.items()})
     base = jx.get(str(REF_N), {}).get("throughput")
     ratios = {impl: base / thr[impl] for impl in REF_IMPLS if impl in thr and base}
+    vbase = thr.get("jaxsmc_vmap", {}).get(str(REF_N))
+    ratios_vmap = {impl: vbase / thr[impl] for impl in REF_IMPLS if impl in thr and vbase}
     head = jx.get(str(REF_N), {})
     roofline = None
     if "cost" in head and "matmul" in head:
@@ -788,6 +779,7 @@ def _summarise(res: dict) -> dict:
         "throughput": thr,
         "throughput_by_n": by_n,
         "ratios": ratios,
+        "ratios_vmap": ratios_vmap,
         "roofline_fraction": roofline,
         "compile_s": {n: r["compile_s"] for n, r in jx.items()},
         "peak_rss_mb": {n: r["peak_rss_mb"] for n, r in jx.items()},
@@ -799,15 +791,15 @@ def format_table(results: dict) -> str:
     lines = []
     for name, r in results["loops"].items():
         lines.append(f"{name}: {r['description']}")
-        lines.append(f"  {'N':>8} {'sample-steps/s':>15} {'compile s':>10} {'peak RSS MB':>12}")
+        lines.append(
+            f"  {'N':>8} {'sample-steps/s':>15} {'compile s':>10} {'peak RSS MB':>12}  (run_batch)"
+        )
         for n, v in r["throughput"]["jaxsmc"].items():
             lines.append(
                 f"  {n:>8} {v:15.3g} {r['compile_s'][n]:10.1f} {r['peak_rss_mb'][n]:12.0f}"
             )
-        for n, v in r["throughput"].get("jaxsmc_chunked", {}).items():
-            lines.append(
-                f"  {n:>8} {v:15.3g}  (chunks of {r['jaxsmc_chunked'][n]['chunk']}, proposed)"
-            )
+        for n, v in r["throughput"].get("jaxsmc_vmap", {}).items():
+            lines.append(f"  {n:>8} {v:15.3g}  (one vmap of N, batch_rollout)")
         for impl in REF_IMPLS:
             if impl in r["throughput"]:
                 t = r["references"]["timing"][impl]

@@ -269,7 +269,10 @@ def _super_twisting(k_sqrt, k_int, s, z):
 
 
 def _with_estimates(b, bhat):
-    return b.at[jnp.array(ESTIMATED)].set(bhat)
+    # Stacked, not b.at[ESTIMATED].set(bhat): XLA compiles the scatter as its own kernel (3 % of
+    # the arm's step, docs/performance.md).
+    est = dict(zip(ESTIMATED, range(len(ESTIMATED)), strict=True))
+    return jnp.stack([bhat[est[i]] if i in est else b[i] for i in range(b.shape[0])])
 
 
 def _adaptation(g, s, y):

@@ -16,7 +16,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.scenario import Scenario
 
-__all__ = ["draw", "batch_rollout", "run_batch"]
+__all__ = ["draw", "batch_rollout", "run_batch", "block_size"]
 
 
 def draw(sc: Scenario, sampler, key, index) -> Scenario:
@@ -58,24 +58,33 @@ def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=None, log_ever
     return jax.vmap(per_gains)(gains)
 
 
-#: Samples per device in one call of the compiled batch. Every batch runs as whole blocks of this
-#: shape, so sample i meets the same compiled code at any batch size or device count: XLA's fusion
-#: (and with it FMA contraction and rounding) depends on the array shape, and a chattering closed
-#: loop amplifies a one-ulp difference into a visibly different trajectory.
+#: Samples per device in one call of the compiled batch on a CPU. Every batch runs as whole blocks
+#: of this shape, so sample i meets the same compiled code at any batch size or device count: XLA's
+#: fusion (and with it FMA contraction and rounding) depends on the array shape, and a chattering
+#: closed loop amplifies a one-ulp difference into a visibly different trajectory. 256 keeps a
+#: block's working set in a core's L2 cache: on the launch vehicle, blocks of 256 ran at 0.9-1.0×
+#: blocks of 512-1024 and 1.1-1.3× one vmap of all 8 192 samples (docs/performance.md).
 BLOCK = 256
+#: The same on an accelerator, which needs wide batches to fill its cores.
+BLOCK_ACCELERATOR = 65536
+
+
+def block_size(device) -> int:
+    """Samples per device and call of ``run_batch`` on ``device``'s platform."""
+    return BLOCK if device.platform == "cpu" else BLOCK_ACCELERATOR
 
 
 def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=None):
     """``batch_rollout`` sharded over ``devices`` (default: all local ones); host NumPy results.
 
-    The samples run in blocks of ``BLOCK`` per device (the last block padded by repeating the last
-    index; padding is dropped), so the result of sample i is bit-identical whatever the batch
-    size, chunking or number of devices.
+    The samples run in blocks of ``block_size`` per device (the last block padded by repeating the
+    last index; padding is dropped), so the result of sample i is bit-identical whatever the batch
+    size, chunking or number of devices (of one platform).
     """
     devices = list(devices if devices is not None else jax.local_devices())
     indices = np.asarray(indices, dtype=np.int32)
     n = indices.shape[0]
-    block = BLOCK * len(devices)
+    block = block_size(devices[0]) * len(devices)
     pad = (-n) % block
     padded = np.concatenate([indices, np.repeat(indices[-1:], pad)]) if pad else indices
     if len(devices) > 1:
