@@ -1,12 +1,13 @@
 """Benchmarks: jaxsmc's batched rollout against a per-sample NumPy loop, vectorised NumPy and Numba.
 
-    python studies/benchmarks.py [--smoke] [--gpu] [--out DIR]
+    python studies/benchmarks.py [--smoke] [--gpu] [--rounds K] [--out DIR]
 
 The full sweep (≲ 15 min on 2 cores) runs ``jaxsmc.bench.harness.run`` with the full plan (jaxsmc
 at N = 1 … 65 536 on the launch-vehicle and flexible-arm loops, the three references checked then
 timed, float32 and float64, cost analysis and matmul roofline), then measures memory and compile
 time against the horizon (1, 10, 60 s at 65 536 samples), cost against the fuzzy rule count, and
-how far float64 runs of a sign-switched loop drift apart with the horizon. ``--gpu`` sizes jaxsmc
+how far float64 runs of a sign-switched loop drift apart with the horizon, and repeats the headline
+comparison (lv, N = 8 192, against NumPy vectorised and Numba) ``--rounds`` times. ``--gpu`` sizes jaxsmc
 for 10⁶ samples on an accelerator (the references stay on the host CPU). ``--smoke`` is a
 seconds-long version for the tests. Writes ``results.json``, ``report.md`` and log-log figures.
 """
@@ -14,6 +15,7 @@ seconds-long version for the tests. Writes ``results.json``, ``report.md`` and l
 from __future__ import annotations
 
 import dataclasses
+import statistics
 import sys
 from pathlib import Path
 
@@ -88,16 +90,17 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
         ax.set_ylabel("sample-steps per second")
         ax.set_title(f"{loop}: {r['description']}", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        # Below the axes: every corner of the plot holds a curve.
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=2)
         fig.tight_layout()
         name = f"throughput_{loop}.png"
-        fig.savefig(out / name, dpi=120)
+        fig.savefig(out / name, dpi=120, bbox_inches="tight")
         plt.close(fig)
         names.append(name)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
     for loop, r in res["loops"].items():
         pts = sorted((int(n), v) for n, v in r["peak_rss_mb"].items())
-        a1.plot(*zip(*pts, strict=True), "o-", label=f"{loop} peak RSS")
+        a1.plot(*zip(*pts, strict=True), "o-", label=f"{loop} peak RSS (run_batch)")
         one_vmap = r.get("jaxsmc_vmap", {})
         temp = sorted(
             (int(n), v["xla_temp_mb"] + v["xla_args_out_mb"]) for n, v in one_vmap.items()
@@ -113,7 +116,9 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
     hz = sweeps.get("horizon", [])
     if hz:
         ts = [h["t_final"] for h in hz]
-        a2.plot(ts, [h["peak_rss_mb"] for h in hz], "o-", label=f"peak RSS, N={hz[0]['n']}")
+        a2.plot(
+            ts, [h["peak_rss_mb"] for h in hz], "o-", label=f"peak RSS, one vmap of N={hz[0]['n']}"
+        )
         a2.set_ylim(0, 1.2 * max(h["peak_rss_mb"] for h in hz))
         a2.set_xscale("log")
         a2.set_xlabel("horizon (s)")
@@ -168,6 +173,18 @@ def _targets(res: dict, sweeps: dict) -> list[list]:
                     "yes" if ok else "no",
                 ]
             )
+    rr = sweeps.get("rounds", [])
+    if rr and "ratio_numba" in rr[0]:
+        med = statistics.median(r["ratio_numba"] for r in rr)
+        spread = f"{min(r['ratio_numba'] for r in rr):.2f}-{max(r['ratio_numba'] for r in rr):.2f}"
+        rows.append(
+            [
+                f"lv: jaxsmc / numba, median of {len(rr)} rounds",
+                ">= 1.5",
+                f"{med:.2f} (rounds {spread})",
+                "yes" if med >= 1.5 else "no",
+            ]
+        )
     comp = [v for r in res["loops"].values() for v in r["compile_s"].values()]
     comp += [h["compile_s"] for h in sweeps.get("horizon", [])]
     if comp:
@@ -338,6 +355,27 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
             md_table(["loop", "XLA flags", "devices used", "sample-steps/s"], rows),
             "",
         ]
+    if sweeps.get("rounds"):
+        rr = sweeps["rounds"]
+        impls = [k for k in ("numpy_vectorized", "numba") if k in rr[0]]
+        rows = [
+            [i + 1, f"{r['jaxsmc']:.3g}"]
+            + [v for k in impls for v in (f"{r[k]:.3g}", f"{r['ratio_' + k]:.2f}")]
+            for i, r in enumerate(rr)
+        ]
+        med = ["median", f"{statistics.median(r['jaxsmc'] for r in rr):.3g}"]
+        for k in impls:
+            med += [
+                f"{statistics.median(r[k] for r in rr):.3g}",
+                f"{statistics.median(r['ratio_' + k] for r in rr):.2f}",
+            ]
+        header = ["round", "jaxsmc"] + [h for k in impls for h in (k, f"jaxsmc / {k}")]
+        out += [
+            f"## Repeated rounds (lv, N = {harness.REF_N})",
+            "",
+            md_table(header, rows + [med]),
+            "",
+        ]
     for loop, rows in sweeps.get("divergence", {}).items():
         out += [
             f"## Float64 drift with the horizon ({loop})",
@@ -388,13 +426,52 @@ def _flags_sweep(p) -> list[dict]:
     return rows
 
 
+def _extra_args(p):
+    p.add_argument("--gpu", action="store_true", help="size jaxsmc for 1e6 samples on a GPU")
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="repeat the lv comparison at 8192 this many times for a median ratio (0: skip)",
+    )
+
+
+def _rounds(p, rounds: int) -> list[dict]:
+    """The headline comparison again, ``rounds`` times in alternating children: jaxsmc
+    (``run_batch``) against NumPy vectorised and Numba at N = 8 192 on the launch vehicle. On a
+    shared machine one sweep's ratio can be off by ±20 %; the median of the rounds is quoted."""
+    steps = harness._steps_for(p, harness.REF_N)
+    rows = []
+    for r in range(rounds):
+        print(f"[bench] lv: round {r + 1}/{rounds} of jaxsmc against the references at 8192")
+        jx = harness._spawn(
+            "jaxsmc",
+            {"loop": "lv", "n": harness.REF_N, "t_final": steps * 1e-3, "repeats": p.repeats},
+            p.devices,
+        )
+        refs = harness._spawn(
+            "references",
+            {
+                "loop": "lv",
+                "impls": ["numpy_vectorized", "numba"],
+                "sizes": p.ref_sizes,
+                "repeats": p.repeats,
+            },
+            None,
+        )
+        row = {"jaxsmc": jx["throughput"]}
+        for impl, t in refs["timing"].items():
+            row[impl] = t["throughput"]
+            row[f"ratio_{impl}"] = jx["throughput"] / t["throughput"]
+        rows.append(row)
+    return rows
+
+
 def main() -> int:
     args = parse_args(
         __doc__.splitlines()[0],
         "runs/benchmarks",
-        lambda p: p.add_argument(
-            "--gpu", action="store_true", help="size jaxsmc for 1e6 samples on a GPU"
-        ),
+        _extra_args,
     )
     p = _plans(args)
     res = harness.run(p, loops=("lv",) if args.smoke else ("lv", "flexarm"))
@@ -414,6 +491,8 @@ def main() -> int:
         }
         if not args.gpu:
             sweeps["flags"] = _flags_sweep(p)
+            if args.rounds > 0:
+                sweeps["rounds"] = _rounds(p, args.rounds)
     res["sweeps"] = sweeps
     figures = _figures(res, sweeps, args.out)
     write_json(args.out / "results.json", res)

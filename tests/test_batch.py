@@ -34,6 +34,16 @@ def test_sample_identical_across_batch_sizes():
         np.testing.assert_array_equal(alone[j][0].x_final[0], res100.x_final[i])
 
 
+def test_block_size_per_platform():
+    from types import SimpleNamespace
+
+    from jaxsmc.sim import batch
+
+    assert batch.block_size(jax.devices("cpu")[0]) == batch.BLOCK
+    # An accelerator needs wide batches: one block is a whole large Monte-Carlo chunk there.
+    assert batch.block_size(SimpleNamespace(platform="gpu")) == batch.BLOCK_ACCELERATOR >= 2**16
+
+
 def test_chattering_arm_sample_identical_across_batch_sizes():
     """The arm's sign-switched loop amplifies one-ulp differences: the block-shaped batches keep
     every sample bit-identical, across a block boundary too."""

@@ -23,7 +23,10 @@ except RuntimeError as err:
 def _run(code, **env):
     base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
     r = subprocess.run(
-        [sys.executable, "-c", code], env={**base, **env}, capture_output=True, text=True,
+        [sys.executable, "-c", code],
+        env={**base, **env},
+        capture_output=True,
+        text=True,
         timeout=120,
     )
     assert r.returncode == 0, r.stderr

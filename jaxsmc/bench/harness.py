@@ -561,12 +561,14 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
             devices=devices,
             vmap_ns={"lv": (REF_N,)},
         )
+    # N >= 8 192 all run the same 700-step horizon: at fixed total work a larger N would get a
+    # shorter horizon, where the per-sample draw of the dispersion weighs more per step.
     ns = (1, 64, 1024, 8192, 65536)
     sweep = tuple((n, float(np.clip(round(2e6 / n) * 1e-3, 0.03, 0.5))) for n in ns[1:])
     return Plan(
         ns={"lv": ns, "flexarm": ns},
         sample_steps=6e6,
-        min_steps=200,
+        min_steps=700,
         max_steps=10000,
         ref_sizes=_ref_sizes(False),
         repeats=5,
