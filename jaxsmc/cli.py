@@ -229,7 +229,7 @@ def cmd_bench(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxsmc",
-        description="Batch simulation of sliding-mode controllers for Monte-Carlo robustness studies.",
+        description="Batch simulation of sliding-mode controllers for Monte-Carlo studies.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -14,7 +14,7 @@ __all__ = ["compare", "Comparison"]
 
 @dataclasses.dataclass
 class Comparison:
-    """``results[controller]``: MonteCarloResult on the same samples; ``baseline``: the controller the
+    """``results[controller]``: MonteCarloResult on the same samples; ``baseline``: the controller
     others are compared against."""
 
     results: dict

@@ -7,8 +7,8 @@ to the scenario is explicit and differentiable for the continuous entries, the s
 random sampling, gradient sensitivity and worst-case search over the box.
 
 Paths name where a value goes: ``params.Ks1``, ``params.dist_amp[1]``, ``x0[0]``. ``mode`` says how:
-``scale`` multiplies the nominal value, ``add`` adds to it, ``set`` replaces it. A path that does not
-start with a Scenario field (``fault.kind``) is *virtual*: its value only reaches the ``finish``
+``scale`` multiplies the nominal value, ``add`` adds to it, ``set`` replaces it. A path that does
+not start with a Scenario field (``fault.kind``) is *virtual*: its value only reaches the ``finish``
 hook, which builds structured inputs (a fault schedule) from the drawn values.
 """
 
@@ -282,7 +282,7 @@ class Dispersion:
         return self.draw(key, sc)[0]
 
     def nominal_values(self, sc) -> np.ndarray:
-        """The values at which ``apply`` reproduces the nominal scenario (1 for scale, 0 for add)."""
+        """The values at which ``apply`` reproduces the nominal scenario (1 scale, 0 add)."""
         out = []
         for e in self.entries:
             if e.mode == "scale":

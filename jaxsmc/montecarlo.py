@@ -386,12 +386,14 @@ def _prepare_folder(out, fp, n, seed, chunk_size, n_chunks, resume) -> Path:
         if have != want:
             diff = sorted(k for k in want if have.get(k) != want[k])
             raise ResultsFolderError(
-                f"{folder} holds a different study (differs in: {', '.join(diff)}); cannot resume it"
+                f"{folder} holds a different study (differs in: {', '.join(diff)}); "
+                "cannot resume it"
             )
     else:
         if folder.exists() and any(folder.iterdir()):
             raise ResultsFolderError(
-                f"{folder} exists, is not empty and is not a jaxsmc results folder; use another --out"
+                f"{folder} exists, is not empty and is not a jaxsmc results folder; "
+                "use another --out"
             )
         (folder / "chunks").mkdir(parents=True, exist_ok=True)
         tmp = manifest.with_name(MANIFEST + ".tmp")

@@ -1,4 +1,4 @@
-"""Monte-Carlo reports: per-sample tables, sampled inputs, summary JSON, figures and a Markdown page.
+"""Monte-Carlo reports: per-sample tables, sampled inputs, summary JSON, figures, a Markdown page.
 
 Tables are Parquet when pandas and pyarrow are installed (the ``[parquet]`` extra), CSV otherwise.
 """
@@ -238,12 +238,14 @@ def write_report(
             "σ(input), through the rollout with `jax.grad`; regression index: least-squares "
             "slope on all inputs × σ; rank: Spearman ρ. Sorted by |ρ|.",
             "",
-            "| input | gradient index | regression index | rank correlation | gradient sign = rank sign |",
+            "| input | gradient index | regression index | rank correlation "
+            "| gradient sign = rank sign |",
             "|---|---|---|---|---|",
         ]
         rows = sensitivity.table()
         lines += [
-            f"| {r['input']} | {r['gradient_index']:+.4g}{' (exploded)' if r['gradient_exploded'] else ''} | "
+            f"| {r['input']} | {r['gradient_index']:+.4g}"
+            f"{' (exploded)' if r['gradient_exploded'] else ''} | "
             f"{r['regression_index']:+.4g} | {r['rank_correlation']:+.3f} | "
             f"{'yes' if r['agree_in_sign'] else 'no'} |"
             for r in rows

@@ -9,8 +9,8 @@ For samples v_i of a ``Dispersion`` and a scalar objective m(v) of the rollout, 
 - a regression index: the least-squares slope of m on all inputs together, times σ_j (a sampling
   estimate of the same quantity as the gradient index, for a metric that is close to linear).
 The gradient and regression indices agree when m is smooth in the inputs. Through a chattering or
-chaotic closed loop (a sign law sampled at 1 kHz over thousands of steps) the pathwise gradient grows
-exponentially with the horizon and says nothing about the average effect: ``exploded`` flags
+chaotic closed loop (a sign law sampled at 1 kHz over thousands of steps) the pathwise gradient
+grows exponentially with the horizon and says nothing about the average effect: ``exploded`` flags
 inputs whose gradient index exceeds the regression index by more than 100× (and 10 × the metric's
 spread), so a report never presents such a number as a sensitivity.
 """

@@ -93,7 +93,7 @@ def wilson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float,
 
 
 def _betainc(a: float, b: float, x: float) -> float:
-    """Regularised incomplete beta I_x(a, b) by Lentz's continued fraction (Numerical Recipes 6.4)."""
+    """Regularised incomplete beta I_x(a, b) by Lentz's continued fraction (Num. Recipes 6.4)."""
     if x <= 0.0:
         return 0.0
     if x >= 1.0:
@@ -190,7 +190,8 @@ def paired_difference(a, b, level: float = 0.95) -> dict:
 
 
 def samples_for_proportion(width: float, p: float = 0.5, level: float = 0.95) -> int:
-    """Samples for a two-sided interval of total ``width`` on a proportion near ``p`` (normal approx.)."""
+    """Samples for a two-sided interval of total ``width`` on a proportion near ``p``
+    (normal approximation)."""
     if not 0 < width < 1:
         raise ValueError(f"interval width must be in (0, 1), got {width!r}")
     z = _z(level)
@@ -198,7 +199,8 @@ def samples_for_proportion(width: float, p: float = 0.5, level: float = 0.95) ->
 
 
 def samples_for_mean(width: float, std: float, level: float = 0.95) -> int:
-    """Samples for a two-sided interval of total ``width`` on a mean with standard deviation ``std``."""
+    """Samples for a two-sided interval of total ``width`` on a mean with standard deviation
+    ``std``."""
     if not width > 0:
         raise ValueError(f"interval width must be > 0, got {width!r}")
     z = _z(level)

@@ -33,8 +33,8 @@ NOTES = """\
 - The paper gives no index table, no tracking trajectory, no disturbance and no MPC sampling time;
   all four are our choices (docs/assumptions.md), and the ranking against MPC depends on them.
 - MPC runs at 10 ms on the nominal linear model with a 10-step horizon (100 ms of preview): a
-  well-damped linear controller for a linear plant, which the paper's MPC (whose settings are unknown)
-  evidently was not. Among the four sliding-mode laws the comparison is like for like.
+  well-damped linear controller for a linear plant, which the paper's MPC (whose settings are
+  unknown) evidently was not. Among the four sliding-mode laws the comparison is like for like.
 - In regulation the paper's surface (a1 = 0.1) leaves a lightly damped link-1 deflection mode
   (−0.054 ± 16.1j, time constant ≈ 18 s) under SMC and SOSMC, which dominates their indices.
 - In tracking ASOSMC starts its parameter estimates at b̂ = 0 (the paper's "no model information");

@@ -90,8 +90,8 @@ def test_sensitivity_signs_and_ranking_agree_with_rank_correlation():
 
 def test_sensitivity_on_a_closed_loop():
     """Toy double integrator stepping to 0.5: a heavier mass slows the response (the switching gain
-    is fixed), and d·sin(w t) with d > 0 initially pushes towards the target, so ISE rises with m and
-    falls with d. Gradient and rank correlation must both say so, and rank m first."""
+    is fixed), and d·sin(w t) with d > 0 initially pushes towards the target, so ISE rises with m
+    and falls with d. Gradient and rank correlation must both say so, and rank m first."""
     disp = Dispersion(
         (
             Uncertain("params.m", "uniform", 0.6, 1.4),

@@ -1,4 +1,4 @@
-"""Sample i is bit-identical alone, in batches of any size, chunked, resumed and on several devices."""
+"""Sample i is bit-identical alone, in batches of any size, chunked, resumed, on several devices."""
 
 import json
 import os

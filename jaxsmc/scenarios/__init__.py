@@ -30,7 +30,8 @@ def register(name: str, factory: Callable[[], Scenario], sampler: Callable, desc
 
 
 def _load() -> None:
-    # Plant scenario modules register themselves on import; import lazily to keep `import jaxsmc` light.
+    # Plant scenario modules register themselves on import; imported lazily to keep
+    # `import jaxsmc` light.
     from jaxsmc.scenarios import flexarm, launch_vehicle  # noqa: F401
 
 

@@ -48,7 +48,7 @@ def batch_rollout(sc, sampler, key, indices, metrics=None, log_every=None):
 
 @partial(jax.jit, static_argnames=("sampler", "metrics", "log_every"))
 def batch_rollout_gains(sc, sampler, key, indices, gains, metrics=None, log_every=None):
-    """Every gain set (leading axis of ``gains``) on the same samples: results are (n_gains, n, ...)."""
+    """Every gain set (leading axis of ``gains``) on the same samples: results (n_gains, n, ...)."""
 
     def per_gains(g):
         return jax.vmap(lambda i: _one(sc.replace(gains=g), sampler, key, i, metrics, log_every))(

@@ -1,9 +1,9 @@
 """One closed-loop rollout as a single ``lax.scan``.
 
-Time grid t_k = k·dt. Every ``steps_per_control`` steps the controller samples y = output(x), computes
-u_cmd, the actuator stage turns it into the applied input u, and u is held (zero-order hold) while the
-plant is integrated. Metrics are accumulated in the scan carry (memory O(1) in the horizon); the
-trajectory is logged only when asked, every ``log_every`` steps.
+Time grid t_k = k·dt. Every ``steps_per_control`` steps the controller samples y = output(x),
+computes u_cmd, the actuator stage turns it into the applied input u, and u is held (zero-order
+hold) while the plant is integrated. Metrics are accumulated in the scan carry (memory O(1) in the
+horizon); the trajectory is logged only when asked, every ``log_every`` steps.
 
 A sample whose state becomes non-finite or leaves ``plant.within_bounds`` is frozen at its last good
 state and its ``fail_step`` records the step that failed (−1: never failed). Its metrics cover only
@@ -47,8 +47,8 @@ class Trajectory:
     """A logged rollout on the host: ``t`` (n,), ``x`` (n, nx), ``u`` (n, nu), ``e``/``r`` (n, ne),
     ``s`` (n, ns) sliding variables when the controller exposes them, ``ref`` (pytree of (n, ...)),
     ``u_cmd`` (n, nc) the controller's output before the actuator stage, ``actuator`` its state,
-    ``metrics`` (dict of arrays) and ``fail_step`` (−1: no failure). Row j is time j·log_every·dt; the
-    last row is t_final. ``u[j]`` is the input applied from ``t[j]`` on.
+    ``metrics`` (dict of arrays) and ``fail_step`` (−1: no failure). Row j is time
+    j·log_every·dt; the last row is t_final. ``u[j]`` is the input applied from ``t[j]`` on.
     """
 
     t: np.ndarray

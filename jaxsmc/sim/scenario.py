@@ -35,15 +35,15 @@ INTEGRATORS = ("rk4", "euler")
 class Scenario:
     """One closed-loop experiment.
 
-    Leaves: ``params`` (the true plant, what dispersions perturb), ``model`` (the controller's nominal
-    plant knowledge), ``gains``, ``ref_params``, ``x0``, ``sensor_noise`` (None: exact measurements;
-    else the standard deviation of white Gaussian noise added to each measured output at each
-    control sample, broadcast to y) and ``noise_key`` (raw key data of that noise; a Monte-Carlo
-    sample gets its own from its sample key).
-    Static: ``name``, ``plant``, ``controller``, ``reference(t, x, ref_params) -> ref``, ``t_final``,
-    ``dt`` (integration step), ``control_dt`` (controller sample period, a multiple of ``dt``;
-    None: every step), ``integrator`` ('rk4' | 'euler'), ``controllers`` (the names this plant
-    accepts, mapped to their Controller), ``task`` (selects default gains, e.g. 'regulation'),
+    Leaves: ``params`` (the true plant, what dispersions perturb), ``model`` (the controller's
+    nominal plant knowledge), ``gains``, ``ref_params``, ``x0``, ``sensor_noise`` (None: exact
+    measurements; else the standard deviation of white Gaussian noise added to each measured output
+    at each control sample, broadcast to y) and ``noise_key`` (raw key data of that noise; a
+    Monte-Carlo sample gets its own from its sample key).
+    Static: ``name``, ``plant``, ``controller``, ``reference(t, x, ref_params) -> ref``,
+    ``t_final``, ``dt`` (integration step), ``control_dt`` (controller sample period, a multiple of
+    ``dt``; None: every step), ``integrator`` ('rk4' | 'euler'), ``controllers`` (the names this
+    plant accepts, mapped to their Controller), ``task`` (selects default gains, e.g. 'regulation'),
     ``success`` (a callable ``metrics dict -> bool array``, the per-scenario success criterion) and
     ``success_text`` (that criterion in words, for reports) and ``metrics`` (the streaming metrics
     this scenario accumulates; None: ``jaxsmc.metrics.DEFAULT_METRICS``).

@@ -38,10 +38,11 @@ class Plant:
     - ``output(x, p) -> y``: what the controller measures (default: the full state).
     - ``error(x, ref, p) -> e``: the tracking-error vector the metrics integrate (shape (n_err,)).
     - ``actuate(t, u_cmd, astate, p) -> (u, astate)``: actuator stage applied at each control
-      sample and held between samples (faults, allocation, limits); state from ``actuator_init(p, x0)``.
+      sample and held between samples (faults, allocation, limits); state from
+      ``actuator_init(p, x0)``.
     - ``within_bounds(x, p) -> bool``: False marks a diverged sample (checked with isfinite).
-    - ``command(x, ref, p) -> r``: the commanded output matching ``e`` (so the output is e + r); used
-      by the lag metric. None: zeros (regulation).
+    - ``command(x, ref, p) -> r``: the commanded output matching ``e`` (so the output is e + r);
+      used by the lag metric. None: zeros (regulation).
     - ``error_names``: labels of the components of ``e`` (for reports).
     """
 
@@ -62,12 +63,13 @@ class Controller:
     """A sampled controller with its own state.
 
     - ``init(gains, model, t0, y0, ref0) -> state``
-    - ``step(gains, model, state, t, y, ref, dt) -> (u, state)``: called every control period ``dt``;
-      adaptive laws and internal filters advance ``state`` over ``dt``.
-    ``model`` is the controller's *nominal* knowledge of the plant (never the sampled truth), ``gains``
-    a pytree of tunable numbers: both explicit, so they vmap and differentiate.
+    - ``step(gains, model, state, t, y, ref, dt) -> (u, state)``: called every control period
+      ``dt``; adaptive laws and internal filters advance ``state`` over ``dt``.
+    ``model`` is the controller's *nominal* knowledge of the plant (never the sampled truth),
+    ``gains`` a pytree of tunable numbers: both explicit, so they vmap and differentiate.
     ``default_gains(task)`` returns the paper's gains for a task name.
-    ``surface(gains, model, state, t, y, ref) -> s`` (optional) exposes the sliding variable for plots.
+    ``surface(gains, model, state, t, y, ref) -> s`` (optional) exposes the sliding variable
+    for plots.
     """
 
     name: str
