@@ -30,7 +30,8 @@ IMPL_LABELS = {
     "jaxsmc_vmap": "jaxsmc batch_rollout, one vmap of N",
     "numpy_loop": "per-sample NumPy loop",
     "numpy_vectorized": "NumPy vectorised",
-    "numba": "Numba prange",
+    "numba": "Numba prange (float64)",
+    "numba_float32": "Numba prange, float32",
 }
 
 
@@ -50,6 +51,7 @@ def _plans(args):
                 "numpy_loop": (1, 0.01, "float64"),
                 "numpy_vectorized": (64, 0.01, "float32"),
                 "numba": (64, 0.02, "float64"),
+                "numba_float32": (64, 0.02, "float32"),
             },
         )
     return harness.plan(gpu=args.gpu)
@@ -72,7 +74,12 @@ def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
                     "o-" if impl == "jaxsmc" else "s--",
                     label=IMPL_LABELS[impl],
                 )
-        for impl, marker in (("numpy_loop", "v"), ("numpy_vectorized", "^"), ("numba", "D")):
+        for impl, marker in (
+            ("numpy_loop", "v"),
+            ("numpy_vectorized", "^"),
+            ("numba", "D"),
+            ("numba_float32", "d"),
+        ):
             pts = sorted((int(n), v) for n, v in r.get("throughput_by_n", {}).get(impl, {}).items())
             if not pts:
                 continue
@@ -142,7 +149,12 @@ def _targets(res: dict, sweeps: dict) -> list[list]:
     lv = res["loops"].get("lv")
     if lv:
         ratios = lv["ratios"]
-        for impl, goal in (("numpy_loop", 3000), ("numpy_vectorized", 3), ("numba", 1.5)):
+        for impl, goal in (
+            ("numpy_loop", 3000),
+            ("numpy_vectorized", 3),
+            ("numba", 1.5),
+            ("numba_float32", 1.5),
+        ):
             if impl in ratios:
                 rows.append(
                     [
@@ -174,17 +186,19 @@ def _targets(res: dict, sweeps: dict) -> list[list]:
                 ]
             )
     rr = sweeps.get("rounds", [])
-    if rr and "ratio_numba" in rr[0]:
-        med = statistics.median(r["ratio_numba"] for r in rr)
-        spread = f"{min(r['ratio_numba'] for r in rr):.2f}-{max(r['ratio_numba'] for r in rr):.2f}"
-        rows.append(
-            [
-                f"lv: jaxsmc / numba, median of {len(rr)} rounds",
-                ">= 1.5",
-                f"{med:.2f} (rounds {spread})",
-                "yes" if med >= 1.5 else "no",
-            ]
-        )
+    for impl in ("numba", "numba_float32"):
+        key = f"ratio_{impl}"
+        if rr and key in rr[0]:
+            med = statistics.median(r[key] for r in rr)
+            spread = f"{min(r[key] for r in rr):.2f}-{max(r[key] for r in rr):.2f}"
+            rows.append(
+                [
+                    f"lv: jaxsmc / {impl}, median of {len(rr)} rounds",
+                    ">= 1.5",
+                    f"{med:.2f} (rounds {spread})",
+                    "yes" if med >= 1.5 else "no",
+                ]
+            )
     comp = [v for r in res["loops"].values() for v in r["compile_s"].values()]
     comp += [h["compile_s"] for h in sweeps.get("horizon", [])]
     if comp:
@@ -357,7 +371,7 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
         ]
     if sweeps.get("rounds"):
         rr = sweeps["rounds"]
-        impls = [k for k in ("numpy_vectorized", "numba") if k in rr[0]]
+        impls = [k for k in ("numpy_vectorized", "numba", "numba_float32") if k in rr[0]]
         rows = [
             [i + 1, f"{r['jaxsmc']:.3g}"]
             + [v for k in impls for v in (f"{r[k]:.3g}", f"{r['ratio_' + k]:.2f}")]
@@ -453,7 +467,7 @@ def _rounds(p, rounds: int) -> list[dict]:
             "references",
             {
                 "loop": "lv",
-                "impls": ["numpy_vectorized", "numba"],
+                "impls": ["numpy_vectorized", "numba", "numba_float32"],
                 "sizes": p.ref_sizes,
                 "repeats": p.repeats,
             },

@@ -47,6 +47,22 @@ def test_numba_missing_is_skipped(monkeypatch):
     assert res["numba"] == {"skipped": "numba is not installed"}
 
 
+@pytest.mark.parametrize("loop", ["lv", "flexarm"])
+def test_numba_float32_kernel_computes_in_float32(loop):
+    """Every literal of the Numba kernels is typed, so the float32 build stays float32 (a Python
+    float would promote it to float64) and differs from the float64 build by rounding only."""
+    pytest.importorskip("numba")
+    lp = harness.LOOPS[loop]
+    ref = lp.reference_module()
+    sc, sampler = lp.build(0.02)
+    prob = ref.problem(harness.draw_batch(sc, sampler, 4))
+    g64, g32 = ref.run_numba(prob), ref.run_numba(prob.astype(np.float32))
+    for k in ref.METRIC_KEYS:
+        assert g64[k].dtype == np.float64 and g32[k].dtype == np.float32
+        scale = np.max(np.abs(g64[k]))
+        assert 0 < np.max(np.abs(g32[k] - g64[k])) / scale < 1e-3, k
+
+
 def test_lv_benchmark_faults_act_inside_the_horizon():
     sc, sampler = harness.LOOPS["lv"].build(0.5)
     batch = harness.draw_batch(sc, sampler, 64)
@@ -95,6 +111,8 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
         assert set(r["compile_s"]) == set(r["peak_rss_mb"]) == set(thr["jaxsmc"])
     lv = res["loops"]["lv"]
     assert lv["throughput"]["jaxsmc_vmap"]["8192"] > 0 and lv["ratios_vmap"]["numba"] > 0
+    if "numba" in refs:
+        assert lv["ratios"]["numba_float32"] > 0
     assert lv["jaxsmc"]["8192"]["runner"] == "run_batch"
 
 

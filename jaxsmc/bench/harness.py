@@ -67,7 +67,10 @@ __all__ = [
     "cpu_xla_flags",
 ]
 
-REF_IMPLS = ("numpy_loop", "numpy_vectorized", "numba")
+REF_IMPLS = ("numpy_loop", "numpy_vectorized", "numba", "numba_float32")
+#: A float32 implementation is checked against jaxsmc's float32 rollout on the same values, its
+#: deviation per metric taken relative to that metric's largest value in the batch.
+FLOAT32_TOL = 1e-3
 REF_N = 8192  # the size the ratios are quoted at
 
 
@@ -239,6 +242,7 @@ def check(loop: Loop, n: int = 8, impls=REF_IMPLS, n_loop: int = 2) -> dict:
     ref = loop.reference_module()
     metrics = BENCH_METRICS
     run1 = jax.jit(jax.vmap(lambda s: rollout(s, metrics=metrics)))
+    # (float32 references: checked against jaxsmc's float32 run below, per-metric scale)
     sc, sampler = loop.build(loop.check_t)
     batch32 = draw_batch(sc, sampler, n)  # float32 draws, cast up: both runs see the same values
     res32 = run1(batch32)
@@ -254,15 +258,26 @@ def check(loop: Loop, n: int = 8, impls=REF_IMPLS, n_loop: int = 2) -> dict:
         if fn is None:
             out[impl] = {"skipped": "numba is not installed"}
             continue
-        p = prob.head(n_loop) if impl == "numpy_loop" else prob
-        got = fn(p)
-        m = got["fail_step"].shape[0]
-        dev = max(_rel_dev(got[k], jx[k][:m]) for k in ref.METRIC_KEYS)
-        same_fail = bool(np.array_equal(got["fail_step"], jfail[:m]))
+        if impl.endswith("_float32"):
+            got = fn(prob.astype(np.float32))
+            dev = max(
+                float(np.max(np.abs(got[k] - np.asarray(res32.metrics[k], np.float64))))
+                / float(np.max(np.abs(jx[k])))
+                for k in ref.METRIC_KEYS
+            )
+            same_fail = bool(np.array_equal(got["fail_step"], np.asarray(res32.fail_step)))
+            tol, m = FLOAT32_TOL, got["fail_step"].shape[0]
+        else:
+            p = prob.head(n_loop) if impl == "numpy_loop" else prob
+            got = fn(p)
+            m = got["fail_step"].shape[0]
+            dev = max(_rel_dev(got[k], jx[k][:m]) for k in ref.METRIC_KEYS)
+            same_fail = bool(np.array_equal(got["fail_step"], jfail[:m]))
+            tol = loop.check_rtol
         out[impl] = {
             "max_rel": dev,
-            "rtol": loop.check_rtol,
-            "ok": bool(dev <= loop.check_rtol and same_fail),
+            "rtol": tol,
+            "ok": bool(dev <= tol and same_fail),
             "samples": m,
             "horizon_s": loop.check_t,
         }
@@ -299,7 +314,7 @@ def divergence(loop: Loop, horizons=(0.05, 0.1, 0.2, 0.5), n: int = 8) -> list[d
 
 
 def _ref_fn(ref, impl):
-    if impl == "numba":
+    if impl in ("numba", "numba_float32"):
         try:
             import numba  # noqa: F401
         except ImportError:
@@ -575,7 +590,7 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
         float64_n={"lv": REF_N, "flexarm": REF_N},
         devices=devices,
         vmap_ns={"lv": ns, "flexarm": ns},
-        ref_by_n={"numpy_vectorized": sweep, "numba": sweep},
+        ref_by_n={"numpy_vectorized": sweep, "numba": sweep, "numba_float32": sweep},
     )
 
 
@@ -587,6 +602,7 @@ def _ref_sizes(quick: bool) -> dict:
         "numpy_loop": (2, 0.1 if quick else 0.2, "float64"),
         "numpy_vectorized": (REF_N, 0.03 if quick else 0.1, "float32"),
         "numba": (REF_N, 0.1 if quick else 0.5, "float64"),
+        "numba_float32": (REF_N, 0.1 if quick else 0.5, "float32"),
     }
 
 

@@ -292,15 +292,16 @@ def _pack(prob: ArmProblem):
         + [np.ravel(prob.g[k]) for k in _GAINS + ("gamma",)]
         + [np.ravel(prob.r[k]) for k in ("amp", "omega")]
     )
-    return np.ascontiguousarray(per.T, np.float64), shared.astype(np.float64)
+    return np.ascontiguousarray(per.T, prob.dtype), shared.astype(prob.dtype)
 
 
 @functools.cache
-def _numba_kernel():
+def _numba_kernel(dtype: str = "float64"):
     import numba as nb
     from numba import prange
 
     fm = {"nsz", "arcp", "contract", "afn", "reassoc"}
+    F = np.dtype(dtype).type  # every literal typed: a Python float would promote float32 to 64
     njit = functools.partial(nb.njit, fastmath=fm, cache=False, error_model="numpy")
     n_phys = len(_PHYS)
     D0 = n_phys  # dist_amp(2), dist_freq(2), dist_phase(2)
@@ -309,15 +310,15 @@ def _numba_kernel():
     GAM = G0 + len(_GAINS)
     R0 = GAM + 8
     est = np.array(ESTIMATED)
-    ang_b, defl_b = float(ANGLE_BOUND), float(DEFLECTION_BOUND)
+    ang_b, defl_b = F(ANGLE_BOUND), F(DEFLECTION_BOUND)
 
     @njit
     def coeffs(A, o, b):
         J11, J12, B11, Ks1, Ktg1 = A[o], A[o + 1], A[o + 2], A[o + 3], A[o + 4]
         J21, J22, B21, B22, B22h = A[o + 5], A[o + 6], A[o + 7], A[o + 8], A[o + 9]
         Ks2, Ktg2 = A[o + 10], A[o + 11]
-        inv12 = 1.0 / J11 + 1.0 / J12
-        inv22 = 1.0 / J21 + 1.0 / J22
+        inv12 = F(1.0) / J11 + F(1.0) / J12
+        inv22 = F(1.0) / J21 + F(1.0) / J22
         b[0], b[1], b[2], b[3] = B11 / J11, Ks1 / J11, Ktg1 / J11, Ks1 * inv12
         b[4], b[5], b[6], b[7] = Ks2 / J21, Ktg2 / J21, B21 / J21, Ks2 * inv22
         b[8], b[9] = B22h / J21, B22 * inv22
@@ -336,24 +337,24 @@ def _numba_kernel():
     @njit
     def sample(P, sh, n_steps, dt, kc, res, fail):
         x = P[X0 : X0 + 8].copy()
-        xs, xn = np.empty(8), np.empty(8)
-        k1, k2, k3, k4 = np.empty(8), np.empty(8), np.empty(8), np.empty(8)
-        b = np.empty(10)
-        bm = np.empty(10)
+        xs, xn = np.empty(8, F), np.empty(8, F)
+        k1, k2, k3, k4 = np.empty(8, F), np.empty(8, F), np.empty(8, F), np.empty(8, F)
+        b = np.empty(10, F)
+        bm = np.empty(10, F)
         coeffs(P, 0, b)
         coeffs(sh, 0, bm)
         c1, c2, c3, c4 = sh[G0], sh[G0 + 1], sh[G0 + 2], sh[G0 + 3]
         a11, a12, a21, a22 = sh[G0 + 4], sh[G0 + 5], sh[G0 + 6], sh[G0 + 7]
         k11, k12, k21, k22 = sh[G0 + 8], sh[G0 + 9], sh[G0 + 10], sh[G0 + 11]
         amp0, amp1, om0, om1 = sh[R0], sh[R0 + 1], sh[R0 + 2], sh[R0 + 3]
-        z0 = z1 = 0.0
-        bh = np.zeros(8)
-        u = np.zeros(2)
-        e = np.empty(4)
-        dtc = kc * dt
+        z0 = z1 = F(0.0)
+        bh = np.zeros(8, F)
+        u = np.zeros(2, F)
+        e = np.empty(4, F)
+        dtc = F(kc) * dt
         fail[0] = -1
         for k in range(n_steps):
-            t = k * dt
+            t = F(k) * dt
             sn0, cs0 = np.sin(om0 * t), np.cos(om0 * t)
             sn1, cs1 = np.sin(om1 * t), np.cos(om1 * t)
             xd0, vd0, ad0 = amp0 * sn0, amp0 * om0 * cs0, -amp0 * om0 * om0 * sn0
@@ -400,7 +401,7 @@ def _numba_kernel():
                 res[2, i] += t * (ae * dt)
                 res[3, i] += t * (e[i] * e[i] * dt)
                 res[4, i] = max(res[4, i], ae)
-            h = 0.5 * dt
+            h = F(0.5) * dt
             deriv(t, x, u, b, P, k1)
             for i in range(8):
                 xs[i] = x[i] + h * k1[i]
@@ -413,7 +414,7 @@ def _numba_kernel():
             deriv(t + dt, xs, u, b, P, k4)
             ok = True
             for i in range(8):
-                xn[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+                xn[i] = x[i] + (dt / F(6.0)) * (k1[i] + F(2.0) * (k2[i] + k3[i]) + k4[i])
                 if not np.isfinite(xn[i]):
                     ok = False
             if abs(xn[0]) >= ang_b or abs(xn[4]) >= ang_b:
@@ -435,10 +436,11 @@ def _numba_kernel():
 
 
 def run_numba(prob: ArmProblem) -> dict:
-    """Numba ``prange`` over samples (raises ImportError without numba)."""
-    run = _numba_kernel()
+    """Numba ``prange`` over samples in ``prob``'s precision, float64 or float32 (raises
+    ImportError without numba)."""
+    run = _numba_kernel(prob.dtype.name)
     per, shared = _pack(prob)
-    res = np.zeros((prob.n, 5, 4))
+    res = np.zeros((prob.n, 5, 4), prob.dtype)
     fail = np.zeros(prob.n, dtype=np.int64)
-    run(per, shared, prob.n_steps, prob.dt, prob.kc, res, fail)
+    run(per, shared, prob.n_steps, prob.dtype.type(prob.dt), prob.kc, res, fail)
     return {**{k: res[:, i] for i, k in enumerate(METRIC_KEYS)}, "fail_step": fail}

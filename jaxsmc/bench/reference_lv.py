@@ -470,7 +470,7 @@ _GAIN3 = ("c", "lam", "alpha", "gamma_p", "gamma_theta", "gamma_d")
 def _pack(prob: LVProblem):
     """(P (N, 17 + 30 + 56 + 6) per-sample, shared (6 + 6 + 18 + 7), centres, widths², csq)."""
     cols = [prob.p[k][None] for k in _SCALARS] + [prob.p[k] for k in _VEC3]
-    cols += [prob.p[k].astype(np.float64) for k in _VEC8] + [prob.x0]
+    cols += [prob.p[k].astype(prob.dtype) for k in _VEC8] + [prob.x0]
     per = np.ascontiguousarray(np.concatenate(cols, axis=0).T)
     shared = np.concatenate(
         [np.ravel(prob.m[k]) for k in _MODEL + _MODEL3]
@@ -488,11 +488,14 @@ def _pack(prob: LVProblem):
 
 
 @functools.cache
-def _numba_kernel():
+def _numba_kernel(dtype: str = "float64"):
     import numba as nb
     from numba import prange
 
     fm = {"nsz", "arcp", "contract", "afn", "reassoc"}  # no nnan/ninf: isfinite must work
+    # Every float literal and temporary is typed F: in Numba a Python float (or an int times a
+    # float32) promotes to float64, which would silently turn a float32 kernel into float64.
+    F = np.dtype(dtype).type
     njit = functools.partial(nb.njit, fastmath=fm, cache=False, error_model="numpy")
     S = {k: i for i, k in enumerate(_SCALARS)}
     V0 = len(_SCALARS)
@@ -506,7 +509,7 @@ def _numba_kernel():
     G = {k: G0 + 3 * i for i, k in enumerate(_GAIN3)}
     R0 = G0 + 3 * len(_GAIN3)
     BIAS, LOSS, STUCK, FLOAT = eng.BIAS, eng.LOSS, eng.STUCK, eng.FLOAT
-    apinv, amat = _A_PINV.copy(), _A.copy()
+    apinv, amat = _A_PINV.astype(F), _A.astype(F)
     # Python ints baked into the kernels as constants
     s_r, s_R, s_P, s_xr, s_xz, s_fl, s_jd = (S[k] for k in _SCALARS[:7])
     s_sf, s_sd, s_qm, s_tq, s_qw, s_ra, s_rl, s_gf, s_psi, s_rb = (S[k] for k in _SCALARS[7:])
@@ -519,30 +522,30 @@ def _numba_kernel():
     @njit
     def inertia_axis(A, o_j, o_rate, o_floor, i, t):
         """J_i(t) and J̇_i(t), as ``launch_vehicle.inertia``."""
-        frac = 1.0 - A[o_rate + i] * t
+        frac = F(1.0) - A[o_rate + i] * t
         if frac > A[o_floor]:
             return A[o_j + i] * frac, -A[o_rate + i] * A[o_j + i]
-        return A[o_j + i] * A[o_floor], 0.0
+        return A[o_j + i] * A[o_floor], F(0.0)
 
     @njit
     def deriv(t, x, u, P, slosh, aero, out):
         sphi, cphi = np.sin(x[0]), np.cos(x[0])
         spsi, cpsi = np.sin(x[1]), np.cos(x[1])
-        sec = 1.0 / cpsi
+        sec = F(1.0) / cpsi
         w0, w1, w2 = x[3], x[4], x[5]
         a = sphi * w1 + cphi * w2
         out[0] = w0 + spsi * sec * a
         out[1] = cphi * w1 - sphi * w2
         out[2] = sec * a
-        arm = 3.0 * (P[s_xr] - P[s_xz])
-        bb = (-P[s_P] * (4.0 * P[s_R] + 2.0 * P[s_r]), -P[s_P] * arm, -P[s_P] * arm)
+        arm = F(3.0) * (P[s_xr] - P[s_xz])
+        bb = (-P[s_P] * (F(4.0) * P[s_R] + F(2.0) * P[s_r]), -P[s_P] * arm, -P[s_P] * arm)
         if slosh:
             sw = P[s_sf]
             decay = np.exp(-P[s_sd] * sw * t)
             ssn, scs = np.sin(sw * t), np.cos(sw * t)
         if aero:
             tau = (t - P[s_tq]) / P[s_qw]
-            qq = max(1.0 - tau * tau, 0.0)
+            qq = max(F(1.0) - tau * tau, F(0.0))
             qsd = P[s_qm] * qq * qq * P[s_ra] * P[s_rl]
             gw = P[s_gf]
             gsn, gcs = np.sin(gw * t), np.cos(gw * t)
@@ -566,38 +569,39 @@ def _numba_kernel():
     @njit
     def sample(P, sh, centres, widths2, csq, scale, n_steps, dt, kc, slosh, aero, res, fail):
         x = P[X0 : X0 + 6].copy()
-        xn = np.empty(6)
-        xs = np.empty(6)
-        k1, k2, k3, k4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
-        u = np.zeros(3)
-        prev = np.zeros(8)
-        nu, ph, th, dh, x2d = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+        xn = np.empty(6, F)
+        xs = np.empty(6, F)
+        k1, k2, k3, k4 = np.empty(6, F), np.empty(6, F), np.empty(6, F), np.empty(6, F)
+        u = np.zeros(3, F)
+        prev = np.zeros(8, F)
+        nu, ph, th = np.zeros(3, F), np.zeros(3, F), np.zeros(3, F)
+        dh, x2d = np.zeros(3, F), np.zeros(3, F)
         nr, nq = centres.shape
-        lam = np.empty(nq)
-        zz = np.empty(nr)
-        v = np.empty(3)
-        s = np.empty(3)
-        delta = np.empty(3)
-        jm = np.empty(3)
-        beta = np.empty(3)
-        x1d, dx1d, ddx1d = np.empty(3), np.empty(3), np.empty(3)
-        arm_m = 3.0 * (sh[m_xr] - sh[m_xz])
-        bm = (-sh[m_P] * (4.0 * sh[m_R] + 2.0 * sh[m_r]), -sh[m_P] * arm_m, -sh[m_P] * arm_m)
+        lam = np.empty(nq, F)
+        zz = np.empty(nr, F)
+        v = np.empty(3, F)
+        s = np.empty(3, F)
+        delta = np.empty(3, F)
+        jm = np.empty(3, F)
+        beta = np.empty(3, F)
+        x1d, dx1d, ddx1d = np.empty(3, F), np.empty(3, F), np.empty(3, F)
+        arm_m = F(3.0) * (sh[m_xr] - sh[m_xz])
+        bm = (-sh[m_P] * (F(4.0) * sh[m_R] + F(2.0) * sh[m_r]), -sh[m_P] * arm_m, -sh[m_P] * arm_m)
         wn = sh[R0 + 6]
-        dtc = kc * dt
+        dtc = F(kc) * dt
         fail[0] = -1
         for k in range(n_steps):
-            t = k * dt
+            t = F(k) * dt
             decay = np.exp(-wn * t)
             for i in range(3):
                 st = sh[R0 + 3 + i] - sh[R0 + i]
-                x1d[i] = sh[R0 + i] + st * (1.0 - (1.0 + wn * t) * decay)
+                x1d[i] = sh[R0 + i] + st * (F(1.0) - (F(1.0) + wn * t) * decay)
                 dx1d[i] = st * (wn * wn * t * decay)
-                ddx1d[i] = st * (wn * wn * (1.0 - wn * t) * decay)
+                ddx1d[i] = st * (wn * wn * (F(1.0) - wn * t) * decay)
             if k % kc == 0:
                 sphi, cphi = np.sin(x[0]), np.cos(x[0])
                 spsi, cpsi = np.sin(x[1]), np.cos(x[1])
-                sec = 1.0 / cpsi
+                sec = F(1.0) / cpsi
                 tpsi = spsi * sec
                 w0, w1, w2 = x[3], x[4], x[5]
                 for i in range(3):
@@ -626,21 +630,21 @@ def _numba_kernel():
                     lam[9 + i] = x1d[i] / scale[9 + i]
                     lam[12 + i] = dx1d[i] / scale[12 + i]
                     lam[15 + i] = ddx1d[i] / scale[15 + i]
-                l2 = 0.0
+                l2 = F(0.0)
                 for q in range(nq):
                     l2 += lam[q] * lam[q]
-                zmax = -np.inf
+                zmax = F(-np.inf)
                 for jr in range(nr):
-                    cl = 0.0
+                    cl = F(0.0)
                     for q in range(nq):
                         cl += centres[jr, q] * lam[q]
-                    zz[jr] = -(l2 - 2.0 * cl + csq[jr]) / widths2[jr]
+                    zz[jr] = -(l2 - F(2.0) * cl + csq[jr]) / widths2[jr]
                     zmax = max(zmax, zz[jr])
-                tot = 0.0
+                tot = F(0.0)
                 for jr in range(nr):
                     zz[jr] = np.exp(zz[jr] - zmax)
                     tot += zz[jr]
-                ss = 0.0
+                ss = F(0.0)
                 for jr in range(nr):
                     bj = zz[jr] / tot
                     ss += bj * bj
@@ -654,8 +658,8 @@ def _numba_kernel():
                         - sh[g_c + i] * e2
                         - f1[i]
                         + ddx1d[i]
-                        - 0.5 * (si * ph[i] * ss)
-                        - 0.5 * si
+                        - F(0.5) * (si * ph[i] * ss)
+                        - F(0.5) * si
                         - dh[i]
                     )
                 zi = (
@@ -678,7 +682,7 @@ def _numba_kernel():
                     dh[i] += sh[g_gd + i] * si * dtc
                     x2d[i] = f1[i] + zbd[i]
                 for i in range(3):
-                    u[i] = 0.0
+                    u[i] = F(0.0)
                 for ei in range(8):
                     de = apinv[ei, 0] * delta[0] + apinv[ei, 1] * delta[1] + apinv[ei, 2] * delta[2]
                     kind = int(P[e_k + ei]) if t >= P[e_on + ei] else 0
@@ -693,7 +697,7 @@ def _numba_kernel():
                     elif kind == LOSS:
                         de = P[e_ef + ei] * de
                     elif kind == FLOAT:
-                        de = 0.0
+                        de = F(0.0)
                     prev[ei] = de
                     for i in range(3):
                         u[i] += amat[i, ei] * de
@@ -705,7 +709,7 @@ def _numba_kernel():
                 res[2, i] += t * (ae * dt)
                 res[3, i] += t * (e * e * dt)
                 res[4, i] = max(res[4, i], ae)
-            h = 0.5 * dt
+            h = F(0.5) * dt
             deriv(t, x, u, P, slosh, aero, k1)
             for i in range(6):
                 xs[i] = x[i] + h * k1[i]
@@ -718,7 +722,7 @@ def _numba_kernel():
             deriv(t + dt, xs, u, P, slosh, aero, k4)
             ok = True
             for i in range(6):
-                xn[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+                xn[i] = x[i] + (dt / F(6.0)) * (k1[i] + F(2.0) * (k2[i] + k3[i]) + k4[i])
                 if not np.isfinite(xn[i]):
                     ok = False
             if abs(xn[1]) >= P[s_psi]:
@@ -755,10 +759,12 @@ def _numba_kernel():
 
 
 def run_numba(prob: LVProblem) -> dict:
-    """Numba ``prange`` over samples (raises ImportError without numba; compiles on first use)."""
-    run = _numba_kernel()
+    """Numba ``prange`` over samples in ``prob``'s precision, float64 or float32 (raises
+    ImportError without numba; compiles on first use)."""
+    run = _numba_kernel(prob.dtype.name)
+    f = prob.dtype.type
     per, shared, centres, widths2, csq, scale = _pack(prob)
-    res = np.zeros((prob.n, 5, 3))
+    res = np.zeros((prob.n, 5, 3), prob.dtype)
     fail = np.zeros(prob.n, dtype=np.int64)
     run(
         per,
@@ -768,7 +774,7 @@ def run_numba(prob: LVProblem) -> dict:
         csq,
         scale,
         prob.n_steps,
-        prob.dt,
+        f(prob.dt),
         prob.kc,
         prob.slosh,
         prob.aero,
