@@ -19,13 +19,19 @@ import functools
 
 import numpy as np
 
-from jaxsmc.bench.reference_lv import _batched, _first, _shared
+from jaxsmc.bench.reference_common import (
+    METRIC_KEYS,
+    accumulate,
+    batched,
+    first,
+    shared,
+    stack_samples,
+)
 from jaxsmc.controllers.flexarm import ESTIMATED
 from jaxsmc.plants.flexible_arm import ANGLE_BOUND, DEFLECTION_BOUND
 
 __all__ = ["ArmProblem", "problem", "run_loop", "run_vectorized", "run_numba", "METRIC_KEYS"]
 
-METRIC_KEYS = ("iae", "ise", "itae", "itse", "peak")
 _PHYS = ("J11", "J12", "B11", "Ks1", "Ktg1", "J21", "J22", "B21", "B22", "B22h", "Ks2", "Ktg2")
 _GAINS = ("c1", "c2", "c3", "c4", "a11", "a12", "a21", "a22", "k11", "k12", "k21", "k22")
 
@@ -87,9 +93,9 @@ def problem(batch) -> ArmProblem:
         raise ValueError(f"the flexarm reference implements asosmc, got {batch.controller.name!r}")
     if batch.gains.estimate_init != "zero":
         raise ValueError("the flexarm reference starts the estimates at zero (the paper's choice)")
-    m, g, r = (_shared(_first(t)) for t in (batch.model, batch.gains, batch.ref_params))
+    m, g, r = (shared(first(t)) for t in (batch.model, batch.gains, batch.ref_params))
     return ArmProblem(
-        p=_batched(batch.params),
+        p=batched(batch.params),
         m=m,
         g=g,
         r=r,
@@ -226,12 +232,7 @@ def _loop_one(prob: ArmProblem) -> dict:
         if k % prob.kc == 0:
             u, z, bhat = _control(t, x, z, bhat, m, g, r, prob.kc * dt)
         e = _error(x, _reference(t, r)[0])
-        a = np.abs(e)
-        acc["iae"] += a * dt
-        acc["ise"] += e * e * dt
-        acc["itae"] += t * (a * dt)
-        acc["itse"] += t * (e * e * dt)
-        acc["peak"] = np.maximum(acc["peak"], a)
+        acc = accumulate(acc, e, t, dt)
         x_new = _rk4(t, x, u, p, dt)
         if not _ok(x_new):
             fail = k
@@ -242,8 +243,7 @@ def _loop_one(prob: ArmProblem) -> dict:
 
 def run_loop(prob: ArmProblem) -> dict:
     """Per-sample Python/NumPy loop: metrics (N, 4) and ``fail_step`` (N,)."""
-    outs = [_loop_one(prob.sample(i)) for i in range(prob.n)]
-    return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+    return stack_samples([_loop_one(prob.sample(i)) for i in range(prob.n)])
 
 
 def run_vectorized(prob: ArmProblem) -> dict:
@@ -263,14 +263,7 @@ def run_vectorized(prob: ArmProblem) -> dict:
             u_new, z_new, b_new = _control(t, x, z, bhat, m, g, r, prob.kc * dt)
             u, z, bhat = (np.where(alive, a, b) for a, b in ((u_new, u), (z_new, z), (b_new, bhat)))
         e = _error(x, _reference(t, r)[0])
-        a = np.abs(e)
-        new = {
-            "iae": acc["iae"] + a * dt,
-            "ise": acc["ise"] + e * e * dt,
-            "itae": acc["itae"] + t * (a * dt),
-            "itse": acc["itse"] + t * (e * e * dt),
-            "peak": np.maximum(acc["peak"], a),
-        }
+        new = accumulate(acc, e, t, dt)
         acc = {k2: np.where(alive, new[k2], acc[k2]) for k2 in acc}
         x_new = _rk4(t, x, u, p, dt)
         ok = _ok(x_new)

@@ -33,14 +33,20 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import jax
 import numpy as np
 
+from jaxsmc.bench.reference_common import (
+    METRIC_KEYS,
+    accumulate,
+    batched,
+    first,
+    shared,
+    stack_samples,
+)
 from jaxsmc.plants import lv_engines as eng
 
 __all__ = ["LVProblem", "problem", "run_loop", "run_vectorized", "run_numba", "METRIC_KEYS"]
 
-METRIC_KEYS = ("iae", "ise", "itae", "itse", "peak")
 
 _A = eng.ALLOCATION  # (3, 8)
 _A_PINV = eng.ALLOCATION_PINV  # (8, 3)
@@ -111,30 +117,6 @@ class LVProblem:
         )
 
 
-def _leaves(tree) -> dict:
-    """{name: float64 array} of a pytree; names are field names, ``faults.*`` for the faults."""
-    out = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-        names = [str(getattr(k, "name", getattr(k, "key", k))) for k in path]
-        out[".".join(names) if names[0] == "faults" else names[-1]] = np.asarray(leaf, np.float64)
-    return out
-
-
-def _first(tree):
-    """Sample 0 of a batched pytree."""
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[0], tree)
-
-
-def _batched(tree) -> dict:
-    """Per-sample leaves (leading sample axis) moved to the trailing axis."""
-    return {k: np.moveaxis(v, 0, -1) for k, v in _leaves(tree).items()}
-
-
-def _shared(tree) -> dict:
-    """A shared pytree (model, gains, reference) with a trailing axis of 1 so it broadcasts."""
-    return {k: v[..., None] for k, v in _leaves(tree).items()}
-
-
 def problem(batch, kc: int | None = None) -> LVProblem:
     """Host arrays of a batched launch-vehicle Scenario (leaves with a leading sample axis).
 
@@ -143,11 +125,11 @@ def problem(batch, kc: int | None = None) -> LVProblem:
     """
     if batch.params.limit_engines:
         raise ValueError("the references model ideal engines (limit_engines=False)")
-    m, g, r = (_shared(_first(t)) for t in (batch.model, batch.gains, batch.ref_params))
+    m, g, r = (shared(first(t)) for t in (batch.model, batch.gains, batch.ref_params))
     g["centres"] = g["centres"][..., 0]
     g["widths2"] = g.pop("widths") ** 2
     g["csq"] = np.sum(g["centres"] ** 2, axis=1)[:, None]
-    p = _batched(batch.params)
+    p = batched(batch.params)
     p["faults.kind"] = np.rint(p["faults.kind"]).astype(np.int64)
     d = batch.params.disturbance
     return LVProblem(
@@ -365,12 +347,7 @@ def _loop_one(prob: LVProblem) -> dict:
             delta, cs = _control(t, x, cs, m, g, r)
             u, eng_prev = _actuate(t, delta, eng_prev, p)
         e = x[:3] - _reference(t, r)[0]
-        a = np.abs(e)
-        acc["iae"] += a * dt
-        acc["ise"] += e * e * dt
-        acc["itae"] += t * (a * dt)
-        acc["itse"] += t * (e * e * dt)
-        acc["peak"] = np.maximum(acc["peak"], a)
+        acc = accumulate(acc, e, t, dt)
         x_new = _rk4(t, x, u, p, dt, prob.slosh, prob.aero)
         if not _ok(x_new, p):
             fail = k
@@ -381,8 +358,7 @@ def _loop_one(prob: LVProblem) -> dict:
 
 def run_loop(prob: LVProblem) -> dict:
     """Per-sample Python/NumPy loop: metrics (N, 3) and ``fail_step`` (N,)."""
-    outs = [_loop_one(prob.sample(i)) for i in range(prob.n)]
-    return {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+    return stack_samples([_loop_one(prob.sample(i)) for i in range(prob.n)])
 
 
 def run_vectorized(prob: LVProblem) -> dict:
@@ -404,14 +380,7 @@ def run_vectorized(prob: LVProblem) -> dict:
             cs = tuple(np.where(alive, a, b) for a, b in zip(cs_new, cs, strict=True))
             u, eng_prev = np.where(alive, u_new, u), np.where(alive, eng_new, eng_prev)
         e = x[:3] - _reference(t, r)[0]
-        a = np.abs(e)
-        new = {
-            "iae": acc["iae"] + a * dt,
-            "ise": acc["ise"] + e * e * dt,
-            "itae": acc["itae"] + t * (a * dt),
-            "itse": acc["itse"] + t * (e * e * dt),
-            "peak": np.maximum(acc["peak"], a),
-        }
+        new = accumulate(acc, e, t, dt)
         acc = {k2: np.where(alive, new[k2], acc[k2]) for k2 in acc}
         x_new = _rk4(t, x, u, p, dt, prob.slosh, prob.aero)
         ok = _ok(x_new, p)
