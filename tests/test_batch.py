@@ -34,6 +34,18 @@ def test_sample_identical_across_batch_sizes():
         np.testing.assert_array_equal(alone[j][0].x_final[0], res100.x_final[i])
 
 
+def test_run_blocks_with_a_compiled_block_equals_run_batch():
+    """The benchmark runs run_batch's blocks on its AOT-compiled program (compiled once)."""
+    from jaxsmc.sim import batch
+
+    sc, one = toy.scenario(), jax.devices()[:1]
+    block = jax.numpy.arange(batch.block_size(one[0]), dtype=jax.numpy.int32)
+    compiled = batch.batch_rollout.lower(sc, toy.sampler, KEY, block).compile()
+    got, _ = batch.run_blocks(lambda i: compiled(sc, KEY, i), np.arange(300), one)
+    want, _ = _run(range(300), devices=one)
+    np.testing.assert_array_equal(got.x_final, want.x_final)
+
+
 def test_block_size_per_platform():
     from types import SimpleNamespace
 
@@ -81,40 +93,31 @@ def test_monte_carlo_chunked_equals_unchunked(tmp_path):
 
 def test_resume_after_interruption_gives_same_result(tmp_path):
     out = tmp_path / "run"
-    ref = js.monte_carlo(
-        toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2, progress=False, out=out
-    )
-    # Simulate a kill: drop some finished chunks and the final result, then resume.
-    for name in ("chunk_000001.npz", "chunk_000004.npz"):
-        (out / "chunks" / name).unlink()
-    (out / "result.npz").unlink()
-    resumed = js.monte_carlo(
-        toy.scenario(),
-        n=9,
-        seed=2,
-        sampler=toy.sampler,
-        chunk_size=2,
-        progress=False,
-        out=out,
-        resume=True,
-    )
-    for k in ref.metrics:
-        np.testing.assert_array_equal(ref.metrics[k], resumed.metrics[k])
-    with pytest.raises(ResultsFolderError, match="--resume"):
-        js.monte_carlo(
-            toy.scenario(), n=9, seed=2, sampler=toy.sampler, chunk_size=2, progress=False, out=out
-        )
-    with pytest.raises(ResultsFolderError, match="different study.*seed"):
-        js.monte_carlo(
+
+    def study(seed=2, **kw):
+        return js.monte_carlo(
             toy.scenario(),
             n=9,
-            seed=3,
+            seed=seed,
             sampler=toy.sampler,
             chunk_size=2,
             progress=False,
             out=out,
-            resume=True,
+            **kw,
         )
+
+    ref = study()
+    # Simulate a kill: drop some finished chunks and the final result, then resume.
+    for name in ("chunk_000001.npz", "chunk_000004.npz"):
+        (out / "chunks" / name).unlink()
+    (out / "result.npz").unlink()
+    resumed = study(resume=True)
+    for k in ref.metrics:
+        np.testing.assert_array_equal(ref.metrics[k], resumed.metrics[k])
+    with pytest.raises(ResultsFolderError, match="--resume"):
+        study()
+    with pytest.raises(ResultsFolderError, match="different study.*seed"):
+        study(seed=3, resume=True)
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")

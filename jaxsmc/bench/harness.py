@@ -43,7 +43,7 @@ from jaxsmc import scenarios
 from jaxsmc.controllers import adaptive_sta
 from jaxsmc.cpu import cores
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.sim.batch import batch_rollout, block_size, draw, run_batch
+from jaxsmc.sim.batch import batch_rollout, block_size, draw, run_blocks
 from jaxsmc.sim.rollout import rollout
 
 __all__ = [
@@ -242,7 +242,6 @@ def check(loop: Loop, n: int = 8, impls=REF_IMPLS, n_loop: int = 2) -> dict:
     ref = loop.reference_module()
     metrics = BENCH_METRICS
     run1 = jax.jit(jax.vmap(lambda s: rollout(s, metrics=metrics)))
-    # (float32 references: checked against jaxsmc's float32 run below, per-metric scale)
     sc, sampler = loop.build(loop.check_t)
     batch32 = draw_batch(sc, sampler, n)  # float32 draws, cast up: both runs see the same values
     res32 = run1(batch32)
@@ -401,15 +400,15 @@ def _task_jaxsmc(spec: dict) -> dict:
     if runner == "run_batch":
         host_idx = np.arange(n)
 
-        def go():
-            run_batch(sc, sampler, key, host_idx, metrics=BENCH_METRICS)  # results on the host
+        def go():  # run_batch's blocks on the program compiled above; results on the host
+            run_blocks(lambda i: compiled(sc, key, i), host_idx, devices)
 
     else:
 
         def go():
             jax.block_until_ready(compiled(sc, key, idx))
 
-    go()  # warm-up (first execution allocates; run_batch's jit cache compiles its block here)
+    go()  # warm-up (first execution allocates)
     runs = _timed(go, int(spec["repeats"]))
     out.update(
         run_s=runs,

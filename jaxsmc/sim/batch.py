@@ -16,7 +16,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.scenario import Scenario
 
-__all__ = ["draw", "batch_rollout", "run_batch", "block_size"]
+__all__ = ["draw", "batch_rollout", "run_batch", "run_blocks", "block_size"]
 
 
 def draw(sc: Scenario, sampler, key, index) -> Scenario:
@@ -81,6 +81,19 @@ def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=N
     last index; padding is dropped), so the result of sample i is bit-identical whatever the batch
     size, chunking or number of devices (of one platform).
     """
+
+    def call(idx):
+        return batch_rollout(sc, sampler, key, idx, metrics=metrics, log_every=log_every)
+
+    return run_blocks(call, indices, devices)
+
+
+def run_blocks(call, indices, devices=None):
+    """``call(block)`` on ``indices`` in ``run_batch``'s fixed blocks, each block's index array
+    placed (sharded) on ``devices``; the results concatenated on the host, padding dropped.
+
+    ``call`` is ``batch_rollout`` with everything but the indices bound, or its compiled form.
+    """
     devices = list(devices if devices is not None else jax.local_devices())
     indices = np.asarray(indices, dtype=np.int32)
     n = indices.shape[0]
@@ -94,8 +107,7 @@ def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=N
         place = devices[0]
     parts = []
     for start in range(0, padded.shape[0], block):
-        idx = jax.device_put(jnp.asarray(padded[start : start + block]), place)
-        parts.append(batch_rollout(sc, sampler, key, idx, metrics=metrics, log_every=log_every))
+        parts.append(call(jax.device_put(jnp.asarray(padded[start : start + block]), place)))
     host = [jax.tree_util.tree_map(np.asarray, part) for part in parts]
     merged = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *host)
     return jax.tree_util.tree_map(lambda a: a[:n], merged)
