@@ -1,6 +1,6 @@
 """Measurement harness of ``jaxsmc bench`` and ``studies/benchmarks.py``.
 
-Three closed loops, the same equations in every implementation:
+Four closed loops, the same equations in every implementation:
 
 - ``lv``: ``lv-multi-fault`` (paper A's launch vehicle, ``adaptive-sta``, RK4 at 1 ms, control every
   1 ms) with its registered Monte-Carlo dispersion (faults on one or two engines, inertia, fuel use,
@@ -13,12 +13,16 @@ Three closed loops, the same equations in every implementation:
   9-node RBF networks, seven σ-modified adaptive laws, a command filter; RK4 at 1 ms, control
   every 1 ms) with its registered case-3 dispersion (aerodynamics, structural uncertainty, mass,
   altitude, d1/d2 disturbances) less the sensor noise, as ``flexarm``; transcendental-heavy.
+- ``reentry``: ``rlv-case1`` (paper C's RLV, ``tvhosm``: the TV-LQR guidance every 0.1 s with a
+  linear hold over the TV-HOSM attitude law, 12-state 6-DOF over a rotating Earth, RK4 at 0.5 ms,
+  control every step) with its registered dispersion less the sensor noise; horizons count 0.5 ms
+  steps (``Loop.dt``).
 
 Every measurement runs in a fresh child process (``python -m benchmarks.harness --child``), so one
 size's peak RSS does not mask another's and each gets its own XLA/Numba/BLAS thread settings. Per
 child: jaxsmc's ``batch_rollout`` at one N (trace and compile timed apart from the runs; runs
 repeated, median reported; throughput = samples × steps / wall time), or the three references of
-``reference_lv``/``reference_flexarm``/``reference_hsv`` — each first checked against jaxsmc in
+``reference_lv``/``reference_flexarm``/``reference_hsv``/``reference_reentry`` — each first checked against jaxsmc in
 float64 on the same samples, then timed. The jaxsmc child at N = 8 192 also measures XLA's cost
 analysis of one closed-loop step and a dense float32 matmul's FLOP/s, for the roofline fraction.
 """
@@ -48,7 +52,7 @@ from jaxsmc import scenarios
 from jaxsmc.controllers import adaptive_sta
 from jaxsmc.cpu import cores
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.sim.batch import batch_rollout, block_size, draw, run_blocks
+from jaxsmc.sim.batch import CHUNKS, batch_rollout, block_size, chunked_rollout, draw, run_blocks
 from jaxsmc.sim.rollout import rollout
 
 __all__ = [
@@ -114,7 +118,8 @@ class WithoutSensorNoise:
 @dataclasses.dataclass(frozen=True)
 class Loop:
     """One benchmarked closed loop: registered scenario and controller, its reference module, the
-    horizon and float64 tolerance of the agreement check, and the sampler wrapper."""
+    horizon and float64 tolerance of the agreement check, and the sampler wrapper; ``dt`` is the
+    scenario's integration step, the unit a plan's horizons (in steps) are counted in."""
 
     key: str
     scenario: str
@@ -125,6 +130,7 @@ class Loop:
     check_rtol: float
     description: str
     check_n_loop: int = 2
+    dt: float = 1e-3
 
     def build(self, t_final: float, rules: int | None = None):
         """(scenario, sampler) at horizon ``t_final``; ``rules``: fuzzy rule count (lv only)."""
@@ -172,6 +178,22 @@ LOOPS = {
         check_rtol=1e-8,
         description="hypersonic vehicle, fannc (paper B), RK4 1 ms, case-3 Monte-Carlo",
         check_n_loop=8,
+    ),
+    # 500 steps of 0.5 ms: guidance updates at 0, 0.1 and 0.2 s (two ramps after the first
+    # command). jaxsmc against itself from x0·(1 + 1e-15) drifts 4e-10 there (the sat and the
+    # differentiator's sign amplify rounding): 1e-8 leaves room; dropping ΔI (3e-7), ΔD (7e-6)
+    # or Earth's rotation (1e-2) fails it. The per-sample loop (~2·10³ sample-steps/s) checks all 8.
+    "reentry": Loop(
+        "reentry",
+        "rlv-case1",
+        "tvhosm",
+        "benchmarks.reference_reentry",
+        WithoutSensorNoise,
+        check_t=0.25,
+        check_rtol=1e-8,
+        description="RLV reentry, guidance + tvhosm (paper C), RK4 0.5 ms, Monte-Carlo",
+        check_n_loop=8,
+        dt=5e-4,
     ),
 }
 
@@ -361,7 +383,8 @@ def _task_jaxsmc(spec: dict) -> dict:
     """jaxsmc at one N: trace, compile, repeated runs, memory, cost, matmul.
 
     ``runner`` "run_batch" (default): what ``monte_carlo`` runs, fixed blocks of ``block_size``
-    samples per device, the last one padded (compile time is that of one block's program);
+    samples per device, the last one padded, runs of ``CHUNKS`` aligned blocks in one call of
+    ``chunked_rollout`` as ``run_batch`` sends them (compile time is that of both programs);
     "vmap": one ``batch_rollout`` of exactly N samples.
     """
     dtype = jnp.float64 if spec.get("float64") else jnp.float32
@@ -388,10 +411,22 @@ def _task_jaxsmc(spec: dict) -> dict:
     compiled = lowered.compile()
     t2 = time.perf_counter()
     mem = compiled.memory_analysis()
+    chunked = None
+    if runner == "run_batch" and devices[0].platform == "cpu" and n >= CHUNKS * n_program:
+        # run_batch sends each run of CHUNKS aligned blocks as one chunked_rollout call.
+        lanes = jnp.arange(CHUNKS * n_program, dtype=jnp.int32).reshape(CHUNKS, n_program)
+        if mesh is not None:
+            lanes = jax.device_put(lanes, NamedSharding(mesh, PartitionSpec(None, "batch")))
+        t3 = time.perf_counter()
+        chunked = chunked_rollout.lower(sc, sampler, key, lanes, metrics=BENCH_METRICS).compile()
+        chunked_s = time.perf_counter() - t3
+        t2 += chunked_s
     out = {
         "n": n,
         "runner": runner,
         "samples_per_program": n_program,
+        "chunks": CHUNKS if chunked is not None else 1,
+        "chunked_compile_s": chunked_s if chunked is not None else 0.0,
         "t_final": t_final,
         "n_steps": sc.n_steps,
         "dtype": str(np.dtype(dtype)),
@@ -421,8 +456,13 @@ def _task_jaxsmc(spec: dict) -> dict:
     if runner == "run_batch":
         host_idx = np.arange(n)
 
-        def go():  # run_batch's blocks on the program compiled above; results on the host
-            run_blocks(lambda i: compiled(sc, key, i), host_idx, devices)
+        def go():  # run_batch's blocks on the programs compiled above; results on the host
+            run_blocks(
+                lambda i: compiled(sc, key, i),
+                host_idx,
+                devices,
+                chunk_call=None if chunked is None else (lambda i: chunked(sc, key, i)),
+            )
 
     else:
 
@@ -578,20 +618,25 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
     if gpu:
         ns = (1, 1024, 8192, 65536, 262144, 1048576)
         return Plan(
-            ns={"lv": ns, "flexarm": ns, "hsv": ns},
+            ns={"lv": ns, "flexarm": ns, "hsv": ns, "reentry": ns},
             sample_steps=2e8,
             min_steps=200,
             max_steps=20000,
             ref_sizes=_ref_sizes(False),
             repeats=5,
-            float64_n={"lv": 65536, "flexarm": 65536, "hsv": 65536},
+            float64_n={"lv": 65536, "flexarm": 65536, "hsv": 65536, "reentry": 65536},
             devices=1,
             gpu=True,
-            vmap_ns={"lv": (8192, 65536), "flexarm": (8192, 65536), "hsv": (8192, 65536)},
+            vmap_ns={
+                "lv": (8192, 65536),
+                "flexarm": (8192, 65536),
+                "hsv": (8192, 65536),
+                "reentry": (8192, 65536),
+            },
         )
     if quick:
         return Plan(
-            ns={"lv": (64, 8192, 65536), "flexarm": (8192,), "hsv": (8192,)},
+            ns={"lv": (64, 8192, 65536), "flexarm": (8192,), "hsv": (8192,), "reentry": (8192,)},
             sample_steps=1.5e6,
             min_steps=100,
             max_steps=2000,
@@ -601,32 +646,43 @@ def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> 
             devices=devices,
             vmap_ns={"lv": (REF_N,)},
             # Numba runs the hsv loop at ~4·10⁵ sample-steps/s on 2 cores: shorter horizons keep
-            # --quick within its budget.
-            ref_sizes_by_loop={"hsv": _ref_sizes(True, hsv=True)},
+            # --quick within its budget. The reentry loop's horizons are 0.5 ms steps.
+            ref_sizes_by_loop={
+                "hsv": _ref_sizes(True, hsv=True),
+                "reentry": _ref_sizes(True, reentry=True),
+            },
         )
     # N >= 8 192 all run the same 700-step horizon: at fixed total work a larger N would get a
     # shorter horizon, where the per-sample draw of the dispersion weighs more per step.
     ns = (1, 64, 1024, 8192, 65536)
     sweep = tuple((n, float(np.clip(round(2e6 / n) * 1e-3, 0.03, 0.5))) for n in ns[1:])
     return Plan(
-        ns={"lv": ns, "flexarm": ns, "hsv": ns},
+        ns={"lv": ns, "flexarm": ns, "hsv": ns, "reentry": ns},
         sample_steps=6e6,
         min_steps=700,
         max_steps=10000,
         ref_sizes=_ref_sizes(False),
         repeats=5,
-        float64_n={"lv": REF_N, "flexarm": REF_N, "hsv": REF_N},
+        float64_n={"lv": REF_N, "flexarm": REF_N, "hsv": REF_N, "reentry": REF_N},
         devices=devices,
-        vmap_ns={"lv": ns, "flexarm": ns, "hsv": ns},
+        vmap_ns={"lv": ns, "flexarm": ns, "hsv": ns, "reentry": ns},
         ref_by_n={"numpy_vectorized": sweep, "numba": sweep, "numba_float32": sweep},
     )
 
 
-def _ref_sizes(quick: bool, hsv: bool = False) -> dict:
+def _ref_sizes(quick: bool, hsv: bool = False, reentry: bool = False) -> dict:
     """(N, horizon s, dtype) per reference. The per-sample loop runs a few samples and is quoted
     per sample-step (its cost is linear in N); NumPy vectorised is timed in float32, where NumPy's
     sin/cos are SIMD (its float64 ones are scalar on this build, ~20× slower). ``hsv``: the quick
-    sizes of the hypersonic loop (shorter horizons)."""
+    sizes of the hypersonic loop (shorter horizons); ``reentry``: those of the reentry loop (steps
+    of 0.5 ms: Numba at jaxsmc's quick horizon, 100 steps)."""
+    if quick and reentry:
+        return {
+            "numpy_loop": (2, 0.05, "float64"),
+            "numpy_vectorized": (REF_N, 0.025, "float32"),
+            "numba": (REF_N, 0.05, "float64"),
+            "numba_float32": (REF_N, 0.05, "float32"),
+        }
     if quick and hsv:
         return {
             "numpy_loop": (2, 0.05, "float64"),
@@ -701,7 +757,7 @@ def run(p: Plan | None = None, loops=tuple(LOOPS), progress=print) -> dict:
             spec = {
                 "loop": name,
                 "n": n,
-                "t_final": steps * 1e-3,
+                "t_final": steps * loop.dt,
                 "repeats": p.repeats,
                 "cost": n == REF_N,
                 "matmul": n == REF_N,
@@ -722,7 +778,7 @@ def run(p: Plan | None = None, loops=tuple(LOOPS), progress=print) -> dict:
                 {
                     "loop": name,
                     "n": n64,
-                    "t_final": steps * 1e-3,
+                    "t_final": steps * loop.dt,
                     "repeats": p.repeats,
                     "float64": True,
                     "runner": "run_batch",

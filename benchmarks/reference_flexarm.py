@@ -2,11 +2,13 @@
 
 Same equations as ``flexarm-tracking`` with the ``asosmc`` controller in jaxsmc: the linear
 two-link plant of paper D eqs. (11)-(12) with the matched current disturbance
-(``jaxsmc.plants.flexible_arm.dynamics``), RK4 with the input held over the step, the adaptive
-super-twisting law eqs. (22)-(23) on the surfaces (27)-(30) with the estimates b̂ of eq. (38)
-advanced by explicit Euler (``jaxsmc.controllers.flexarm``), the rectangle-rule metrics IAE, ISE,
-ITAE, ITSE and the peak |e| on e = (θ11 − x_d1, θ12, θ21 − x_d2, θ22), and a sample frozen when
-it leaves the valid set (|θ_i1| < 2π, |θ_i2| < π/2, finite).
+(``jaxsmc.plants.flexible_arm.dynamics``: A (sin ωt cos φ + cos ωt sin φ) when the scenario's
+``Params.fast_math`` says so, its default, else A sin(ωt + φ), as jaxsmc computes it), RK4 with
+the input held over the step, the adaptive super-twisting law eqs. (22)-(23) on the surfaces
+(27)-(30) with the estimates b̂ of eq. (38) advanced by explicit Euler
+(``jaxsmc.controllers.flexarm``), the rectangle-rule metrics IAE, ISE, ITAE, ITSE and the peak |e|
+on e = (θ11 − x_d1, θ12, θ21 − x_d2, θ22), and a sample frozen when it leaves the valid set
+(|θ_i1| < 2π, |θ_i2| < π/2, finite).
 
 ``run_loop`` (per-sample Python/NumPy loop), ``run_vectorized`` (NumPy across the samples, sample
 axis last) and ``run_numba`` (scalar kernel, ``prange`` over samples), as in ``reference_lv``.
@@ -40,7 +42,10 @@ _GAINS = ("c1", "c2", "c3", "c4", "a11", "a12", "a21", "a22", "k11", "k12", "k21
 @dataclasses.dataclass
 class ArmProblem(BatchProblem):
     """Host arrays of one batch (sample axis last): true plant ``p``, nominal ``m``, gains ``g``,
-    reference ``r`` (shared, trailing axis 1), ``x0`` (8, N), ``dt``, ``n_steps``, ``kc``."""
+    reference ``r`` (shared, trailing axis 1), ``x0`` (8, N), ``dt``, ``n_steps``, ``kc``;
+    ``angle_addition``: the disturbance by angle addition (``Params.fast_math``)."""
+
+    angle_addition: bool = False
 
 
 def problem(batch) -> ArmProblem:
@@ -59,6 +64,7 @@ def problem(batch) -> ArmProblem:
         dt=float(batch.dt),
         n_steps=batch.n_steps,
         kc=batch.steps_per_control,
+        angle_addition=bool(batch.params.fast_math),
     )
 
 
@@ -81,9 +87,16 @@ def _b(p):
     ]
 
 
-def _dynamics(t, x, u, p):
+def _disturbance(t, p, angle_addition):
+    a, w, ph = p["dist_amp"], p["dist_freq"], p["dist_phase"]
+    if angle_addition:
+        return a * (np.sin(w * t) * np.cos(ph) + np.cos(w * t) * np.sin(ph))
+    return a * np.sin(w * t + ph)
+
+
+def _dynamics(t, x, u, p, angle_addition=False):
     b1, b2, b3, b4, b5, b6, b7, b8, b9, b10 = _b(p)
-    i = u + p["dist_amp"] * np.sin(p["dist_freq"] * t + p["dist_phase"])
+    i = u + _disturbance(t, p, angle_addition)
     acc1 = -b1 * x[2] + b2 * x[1] + b3 * i[0]
     acc2 = -b7 * x[6] + b5 * x[5] + b9 * x[7] + b6 * i[1]
     return np.stack(
@@ -100,12 +113,12 @@ def _dynamics(t, x, u, p):
     )
 
 
-def _rk4(t, x, u, p, dt):
+def _rk4(t, x, u, p, dt, aa):
     h = 0.5 * dt
-    k1 = _dynamics(t, x, u, p)
-    k2 = _dynamics(t + h, x + h * k1, u, p)
-    k3 = _dynamics(t + h, x + h * k2, u, p)
-    k4 = _dynamics(t + dt, x + dt * k3, u, p)
+    k1 = _dynamics(t, x, u, p, aa)
+    k2 = _dynamics(t + h, x + h * k1, u, p, aa)
+    k3 = _dynamics(t + h, x + h * k2, u, p, aa)
+    k4 = _dynamics(t + dt, x + dt * k3, u, p, aa)
     return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
 
@@ -189,7 +202,7 @@ def _loop_one(prob: ArmProblem) -> dict:
             u, z, bhat = _control(t, x, z, bhat, m, g, r, prob.kc * dt)
         e = _error(x, _reference(t, r)[0])
         acc = accumulate(acc, e, t, dt)
-        x_new = _rk4(t, x, u, p, dt)
+        x_new = _rk4(t, x, u, p, dt, prob.angle_addition)
         if not _ok(x_new):
             fail = k
             break
@@ -221,7 +234,7 @@ def run_vectorized(prob: ArmProblem) -> dict:
         e = _error(x, _reference(t, r)[0])
         new = accumulate(acc, e, t, dt)
         acc = {k2: np.where(alive, new[k2], acc[k2]) for k2 in acc}
-        x_new = _rk4(t, x, u, p, dt)
+        x_new = _rk4(t, x, u, p, dt, prob.angle_addition)
         ok = _ok(x_new)
         fail = np.where(alive & ~ok, k, fail)
         x = np.where(alive & ok, x_new, x)
@@ -245,7 +258,7 @@ def _pack(prob: ArmProblem):
 
 
 @functools.cache
-def _numba_kernel(dtype: str = "float64"):
+def _numba_kernel(dtype: str = "float64", angle_addition: bool = False):
     import numba as nb
     from numba import prange
 
@@ -273,9 +286,14 @@ def _numba_kernel(dtype: str = "float64"):
         b[8], b[9] = B22h / J21, B22 * inv22
 
     @njit
-    def deriv(t, x, u, b, P, out):
-        i0 = u[0] + P[D0] * np.sin(P[D0 + 2] * t + P[D0 + 4])
-        i1 = u[1] + P[D0 + 1] * np.sin(P[D0 + 3] * t + P[D0 + 5])
+    def deriv(t, x, u, b, P, ph, out):
+        if angle_addition:  # ph: cos φ0, sin φ0, cos φ1, sin φ1 of this sample
+            w0, w1 = P[D0 + 2] * t, P[D0 + 3] * t
+            i0 = u[0] + P[D0] * (np.sin(w0) * ph[0] + np.cos(w0) * ph[1])
+            i1 = u[1] + P[D0 + 1] * (np.sin(w1) * ph[2] + np.cos(w1) * ph[3])
+        else:
+            i0 = u[0] + P[D0] * np.sin(P[D0 + 2] * t + P[D0 + 4])
+            i1 = u[1] + P[D0 + 1] * np.sin(P[D0 + 3] * t + P[D0 + 5])
         out[0], out[1] = x[2], x[3]
         out[2] = -b[0] * x[2] + b[1] * x[1] + b[2] * i0
         out[3] = b[0] * x[2] - b[3] * x[1] - b[2] * i0
@@ -290,6 +308,9 @@ def _numba_kernel(dtype: str = "float64"):
         k1, k2, k3, k4 = np.empty(8, F), np.empty(8, F), np.empty(8, F), np.empty(8, F)
         b = np.empty(10, F)
         bm = np.empty(10, F)
+        ph = np.empty(4, F)
+        ph[0], ph[1] = np.cos(P[D0 + 4]), np.sin(P[D0 + 4])
+        ph[2], ph[3] = np.cos(P[D0 + 5]), np.sin(P[D0 + 5])
         coeffs(P, 0, b)
         coeffs(sh, 0, bm)
         c1, c2, c3, c4 = sh[G0], sh[G0 + 1], sh[G0 + 2], sh[G0 + 3]
@@ -351,16 +372,16 @@ def _numba_kernel(dtype: str = "float64"):
                 res[3, i] += t * (e[i] * e[i] * dt)
                 res[4, i] = max(res[4, i], ae)
             h = F(0.5) * dt
-            deriv(t, x, u, b, P, k1)
+            deriv(t, x, u, b, P, ph, k1)
             for i in range(8):
                 xs[i] = x[i] + h * k1[i]
-            deriv(t + h, xs, u, b, P, k2)
+            deriv(t + h, xs, u, b, P, ph, k2)
             for i in range(8):
                 xs[i] = x[i] + h * k2[i]
-            deriv(t + h, xs, u, b, P, k3)
+            deriv(t + h, xs, u, b, P, ph, k3)
             for i in range(8):
                 xs[i] = x[i] + dt * k3[i]
-            deriv(t + dt, xs, u, b, P, k4)
+            deriv(t + dt, xs, u, b, P, ph, k4)
             ok = True
             for i in range(8):
                 xn[i] = x[i] + (dt / F(6.0)) * (k1[i] + F(2.0) * (k2[i] + k3[i]) + k4[i])
@@ -387,7 +408,7 @@ def _numba_kernel(dtype: str = "float64"):
 def run_numba(prob: ArmProblem) -> dict:
     """Numba ``prange`` over samples in ``prob``'s precision, float64 or float32 (raises
     ImportError without numba)."""
-    run = _numba_kernel(prob.dtype.name)
+    run = _numba_kernel(prob.dtype.name, prob.angle_addition)
     per, shared = _pack(prob)
     res = np.zeros((prob.n, 5, 4), prob.dtype)
     fail = np.zeros(prob.n, dtype=np.int64)

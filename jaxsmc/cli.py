@@ -566,8 +566,9 @@ DISP_FIELDS = "FIELD: dist, low, high, mean, std, choices or mode"
 
 BENCH_DESCRIPTION = (
     "Throughput of jaxsmc's batched rollout against a per-sample NumPy loop, vectorised NumPy and "
-    "Numba on the launch-vehicle (heavy), flexible-arm (light) and hypersonic (FANNC) closed "
-    "loops (needs a source checkout: the references live in benchmarks/)."
+    "Numba on the launch-vehicle (heavy), flexible-arm (light), hypersonic (FANNC) and RLV "
+    "reentry (guidance + TV-HOSM) closed loops (needs a source checkout: the references live in "
+    "benchmarks/)."
 )
 
 
@@ -578,8 +579,8 @@ def _bench_arguments(sp) -> None:
     )
     sp.add_argument(
         "--loops",
-        default="lv,flexarm,hsv",
-        help="comma-separated: lv, flexarm, hsv (default: all three)",
+        default="lv,flexarm,hsv,reentry",
+        help="comma-separated: lv, flexarm, hsv, reentry (default: all four)",
     )
     sp.add_argument(
         "--devices",

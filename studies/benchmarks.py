@@ -2,8 +2,8 @@
 
     python studies/benchmarks.py [--smoke] [--gpu] [--rounds K] [--out DIR]
 
-The full sweep (≲ 15 min on 2 cores) runs ``benchmarks.harness.run`` with the full plan (jaxsmc
-at N = 1 … 65 536 on the launch-vehicle and flexible-arm loops, the three references checked then
+The full sweep (≲ 15 min on 2 cores for the lv and flexarm loops, longer with all four) runs ``benchmarks.harness.run`` with the full plan (jaxsmc
+at N = 1 … 65 536 on every loop of ``harness.LOOPS``, the three references checked then
 timed, float32 and float64, cost analysis and matmul roofline), then measures memory and compile
 time against the horizon (1, 10, 60 s at 65 536 samples), cost against the fuzzy rule count, and
 how far float64 runs of a sign-switched loop drift apart with the horizon, and repeats the headline
@@ -490,7 +490,7 @@ def main() -> int:
         _extra_args,
     )
     p = _plans(args)
-    res = harness.run(p, loops=("lv",) if args.smoke else ("lv", "flexarm"))
+    res = harness.run(p, loops=("lv",) if args.smoke else tuple(harness.LOOPS))
     sweeps: dict = {}
     if args.smoke:
         sweeps["horizon"] = harness.horizon_sweep(
@@ -503,7 +503,7 @@ def main() -> int:
             harness.REF_N, (9, 25, 49, 100), t_final=0.3, devices=p.devices
         )
         sweeps["divergence"] = {
-            loop: harness.divergence(harness.LOOPS[loop]) for loop in ("lv", "flexarm")
+            loop: harness.divergence(harness.LOOPS[loop]) for loop in harness.LOOPS
         }
         if not args.gpu:
             sweeps["flags"] = _flags_sweep(p)

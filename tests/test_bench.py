@@ -47,7 +47,7 @@ def test_numba_missing_is_skipped(monkeypatch):
     assert res["numba"] == {"skipped": "numba is not installed"}
 
 
-@pytest.mark.parametrize("loop", ["lv", "flexarm"])
+@pytest.mark.parametrize("loop", ["lv", "flexarm", "reentry"])
 def test_numba_float32_kernel_computes_in_float32(loop):
     """Every literal of the Numba kernels is typed, so the float32 build stays float32 (a Python
     float would promote it to float64) and differs from the float64 build by rounding only."""

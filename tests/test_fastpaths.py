@@ -1,8 +1,11 @@
 """Fast paths of "Performance II" (docs/performance.md): the reduction-free state checks against
 the reductions they replace, ``run_batch``'s chunked blocks against single blocks (bit for bit),
-and the flexible arm's opt-in ``fast_math`` disturbance against the default."""
+and the flexible arm's ``fast_math`` (angle-addition) disturbance, its default, against the direct
+``A sin(ωt + φ)``."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -14,15 +17,15 @@ from jaxsmc.plants import flexible_arm as arm
 from jaxsmc.plants import launch_vehicle as lv
 from jaxsmc.sim import batch
 from jaxsmc.sim.batch import run_batch
-from jaxsmc.sim.rollout import _all_finite
+from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_times
+from jaxsmc.sim.rollout import _all_finite, rollout
 
 KEY = jax.random.key(11)
 
 
-def _arm(t_final=0.05, fast=False, controller="asosmc"):
+def _arm(t_final=0.05, fast=True, controller="asosmc"):
     sc = scenarios.get("flexarm-tracking", controller=controller, t_final=t_final)
-    if fast:
-        sc = sc.replace(params=sc.params.replace(fast_math=True))
+    sc = sc.replace(params=sc.params.replace(fast_math=fast))
     return sc, scenarios.sampler("flexarm-tracking")
 
 
@@ -51,8 +54,8 @@ def test_chunked_blocks_bit_identical_to_single_blocks():
 
 
 def test_arm_fast_math_close_to_default_and_block_invariant():
-    sc, samp = _arm(t_final=0.05)
-    scf, _ = _arm(t_final=0.05, fast=True)
+    sc, samp = _arm(t_final=0.05, fast=False)
+    scf, _ = _arm(t_final=0.05)
     idx = np.arange(32)
     ref, _ = run_batch(sc, samp, KEY, idx)
     got, _ = run_batch(scf, samp, KEY, idx)
@@ -107,3 +110,50 @@ def test_all_finite_any_leaf_shape(shape):
     if a.size:
         a.reshape(-1)[-1] = np.nan
         assert not bool(_all_finite({"a": jnp.asarray(a), "b": jnp.ones(2)}))
+
+
+# --- the plant forcing hook: evaluated once per stage time, carried (Performance II) -------------
+_FORCED = {"lv-multi-fault": 3, "flexarm-tracking": 2, "hsv-case3": 3, "rlv-case1": 3}
+
+
+@pytest.mark.parametrize("name", sorted(_FORCED))
+def test_forcing_gives_the_dynamics_exactly_and_at_the_integrators_stage_times(name):
+    """``dynamics(t, x, u, p, forcing(t, p))`` is ``dynamics(t, x, u, p)`` bit for bit, and the
+    forcing at ``stage_times`` reproduces RK4 and Euler bit for bit (op by op, no fusion)."""
+    sc = batch.draw(scenarios.get(name), scenarios.sampler(name), KEY, 5)
+    plant, p = sc.plant, sc.params
+    assert plant.forcing is not None
+    x = jnp.asarray(sc.x0) * (1.0 + 1e-3 * jnp.arange(jnp.size(sc.x0)))
+    u = jnp.full((_FORCED[name],), 0.01, x.dtype)
+    t, dt = jnp.asarray(12.3456789, x.dtype), sc.dt
+    with jax.disable_jit():
+        np.testing.assert_array_equal(
+            plant.dynamics(t, x, u, p), plant.dynamics(t, x, u, p, plant.forcing(t, p))
+        )
+        for integ in ("rk4", "euler"):
+            f = tuple(plant.forcing(s, p) for s in stage_times(integ, t, dt))
+            fn = INTEGRATOR_FNS[integ]
+            np.testing.assert_array_equal(
+                fn(plant.dynamics, t, x, u, p, dt), fn(plant.dynamics, t, x, u, p, dt, forcing=f)
+            )
+
+
+@pytest.mark.parametrize("name", ["lv-multi-fault", "flexarm-tracking"])
+def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
+    """The rollout with the hook against the same plant without it (forcing computed inside
+    ``dynamics``): only the kernel boundaries differ, so in float64 the metrics agree to rounding.
+    Forcing from the wrong step (k instead of k + 1) moves them by 1e-5 (lv) to 1e-4 (arm) and
+    fails this."""
+    from benchmarks.harness import BENCH_METRICS, draw_batch
+
+    sc = scenarios.get(name, t_final=0.3)
+    inline = sc.replace(plant=dataclasses.replace(sc.plant, forcing=None))
+    run = jax.jit(jax.vmap(lambda s: rollout(s, metrics=BENCH_METRICS)))
+    with jax.enable_x64(True):
+        got = [
+            run(draw_batch(s, scenarios.sampler(name), 8).astype(jnp.float64)) for s in (sc, inline)
+        ]
+    assert (np.asarray(got[0].fail_step) == -1).all()
+    for key in ("iae", "ise", "peak"):
+        a, b = (np.asarray(r.metrics[key]) for r in got)
+        assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(a)), key

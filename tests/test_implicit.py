@@ -203,18 +203,21 @@ def _digest(tr) -> str:
 
 
 #: sha256 (first 20 hex digits) of u_cmd, u, x, metrics and signals of ``js.simulate(sc,
-#: log_every=1)`` with the code before issue 14 (float32, this venv's jax 0.10.2 on the 2-core
-#: x86 CPU). Regenerate with the same digest on the commit before when jax or XLA changes.
+#: log_every=1)`` (float32, this venv's jax 0.10.2 on the 2-core x86 CPU). Recorded with the code
+#: before issue 14, and recorded again when Performance II moved XLA's kernel boundaries (the
+#: carried reference and plant forcing, the arm's angle-addition disturbance: a last-bit change,
+#: docs/performance.md); the explicit laws were not touched by either. Regenerate with the same
+#: digest on the commit before when jax or XLA changes.
 _BEFORE = {
     # 0.4 s from the default x0 (launch vehicle: body rates + (1e-3, −2e-3, 1.5e-3) rad/s)
-    f"{LV}/smc": "7cf020536e6111c1bc2e",
-    f"{LV}/smc-bl": "719584bca12367b31f94",
-    f"{LV}/sta": "2a845576b53633ed81db",
-    f"{ARM}/asmc": "8cd80b8ece93684ab883",
+    f"{LV}/smc": "6647a5fb3a9aae473e71",
+    f"{LV}/smc-bl": "a8cf2e62aa35b3978bb2",
+    f"{LV}/sta": "f8659eaa0658899c0e1a",
+    f"{ARM}/asmc": "c959fe8c121d086c4ac6",
     # the long runs of (c), the faults of 20 s included
-    f"{LV}/adaptive-sta@22": "51008c0d64b164587769",
-    f"{ARM}/sosmc@10": "42b2395cc4f81d4ef136",
-    f"{ARM}/asosmc@10": "d81eb74b002ef7e822c8",
+    f"{LV}/adaptive-sta@22": "9a2b1abaab327200bf79",
+    f"{ARM}/sosmc@10": "28adee316afc11ca86d0",
+    f"{ARM}/asosmc@10": "b9abb3162bc895644205",
 }
 
 

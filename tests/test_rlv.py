@@ -118,3 +118,13 @@ def test_rlv_scenarios_are_registered_with_their_dispersion():
     assert sc.gains.inner.switching.kind == "tanh" and float(sc.gains.inner.switching.eps) == 0.02
     with pytest.raises(ValueError, match="TVHOSMGains.tf"):
         js.scenarios.get("rlv-case2", **{"gains.inner.tf": -1.0}).validate()
+
+
+def test_guidance_period_is_in_seconds_at_any_control_period():
+    """The cascade's guidance runs every 0.1 s whatever ``control_dt`` (it was a fixed count of
+    control samples, which a changed dt would have silently stretched or shrunk)."""
+    assert rs._guidance_periods(None, rs.DT) == 200
+    assert rs._guidance_periods(None, 2.5e-4) == 400
+    assert rs._guidance_periods(None, 1e-3) == 100
+    with pytest.raises(ValueError, match="control_dt = 0.0003 s"):
+        rs._guidance_periods(None, 3e-4)

@@ -133,10 +133,11 @@ class Params:
     Disturbance (A): d_i(t) = dist_amp[i] sin(dist_freq[i] t + dist_phase[i]), dist_freq in rad/s.
     Default disturbance (a choice, the paper gives none): 0.05 A at 1 Hz on drive 1 and 1.5 Hz on
     drive 2, well inside the current the sliding-mode gains can reject (k_i/p_i >= 0.39 A).
-    ``fast_math`` (static, default False): the disturbance by angle addition,
-    A (sin ωt cos φ + cos ωt sin φ), so that with an unsampled ω its sin/cos are evaluated once per
-    step for the whole batch and the sampled phases enter as products (a few ulp from the
-    default; docs/performance.md, "Performance II").
+    ``fast_math`` (static, default True): the disturbance by angle addition,
+    A (sin ωt cos φ + cos ωt sin φ), the same function as A sin(ωt + φ) (``fast_math=False``) to
+    a few ulp, so that with an unsampled ω its sin/cos are evaluated once per stage time for the
+    whole batch and the sampled phases enter as products: +50 % throughput on the arm's loop
+    (docs/performance.md, "Performance II").
     """
 
     J11: float = _DEFAULT["J11"]
@@ -154,7 +155,7 @@ class Params:
     dist_amp: jnp.ndarray = _vec(0.05, 0.05)
     dist_freq: jnp.ndarray = _vec(2.0 * np.pi * 1.0, 2.0 * np.pi * 1.5)
     dist_phase: jnp.ndarray = _vec(0.0, 0.0)
-    fast_math: bool = static_field(False)
+    fast_math: bool = static_field(True)
 
     @classmethod
     def from_b(cls, b, J11=QUANSER_J11, J21=QUANSER_J21, **changes) -> Params:
@@ -216,10 +217,11 @@ def disturbance(t, p: Params):
     return amp * jnp.sin(freq * t + phase)
 
 
-def dynamics(t, x, u, p: Params):
-    """ẋ of eqs. (11) (stage 1, x[0:4]) and (12) (stage 2, x[4:8]) with current u + d(t)."""
+def dynamics(t, x, u, p: Params, d=None):
+    """ẋ of eqs. (11) (stage 1, x[0:4]) and (12) (stage 2, x[4:8]) with current u + d(t);
+    ``d``: d(t) when already evaluated (``PLANT.forcing``)."""
     b1, b2, b3, b4, b5, b6, b7, b8, b9, b10 = b_coefficients(p)
-    i = u + disturbance(t, p)
+    i = u + (disturbance(t, p) if d is None else d)
     acc1 = -b1 * x[2] + b2 * x[1] + b3 * i[0]
     acc2 = -b7 * x[6] + b5 * x[5] + b9 * x[7] + b6 * i[1]
     return jnp.stack(
@@ -292,6 +294,7 @@ def within_bounds(x, p: Params):
 PLANT = Plant(
     name="flexible-arm",
     dynamics=dynamics,
+    forcing=disturbance,
     error=error,
     within_bounds=within_bounds,
     command=command,

@@ -411,8 +411,9 @@ def disturbances(t, p: Params):
     )
 
 
-def dynamics(t, x, u, p: Params):
-    """ẋ of eq. (7) with the structural uncertainties read as ``p.uncertainty`` says."""
+def dynamics(t, x, u, p: Params, d=None):
+    """ẋ of eq. (7) with the structural uncertainties read as ``p.uncertainty`` says; ``d``:
+    ``disturbances(t, p)`` when already evaluated (``PLANT.forcing``)."""
     eta, omega = x[:3], x[3:]
     kA, k12, kB = jnp.asarray(p.dA11), jnp.asarray(p.dA12), jnp.asarray(p.dB)
     tr, q = trig(eta), dynamic_pressure(p)
@@ -427,7 +428,7 @@ def dynamics(t, x, u, p: Params):
         rate_term = mv(A11, omega) + kA * omega
         force = force + k12 * force_coefficients(eta, p)
         control = mv(B, u) + kB * u
-    d1, d2 = disturbances(t, p)
+    d1, d2 = disturbances(t, p) if d is None else d
     eta_dot = rate_term + force + gravity(eta, p, tr) + d1
     omega_dot = (
         inertia_terms(omega, p) + jnp.asarray(p.df) + base_moments(eta, omega, p, q) + control + d2
@@ -516,6 +517,7 @@ def within_bounds(x, p: Params):
 PLANT = Plant(
     name="hypersonic",
     dynamics=dynamics,
+    forcing=disturbances,
     error=error,
     actuate=actuate,
     within_bounds=within_bounds,

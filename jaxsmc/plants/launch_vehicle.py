@@ -102,6 +102,7 @@ __all__ = [
     "kinematics_matrix",
     "euler_rates",
     "dynamics",
+    "forcing",
     "error",
     "command",
     "within_bounds",
@@ -300,11 +301,18 @@ def euler_rates(x):
     return _z_apply(_trig(x), x[3:])
 
 
-def dynamics(t, x, u, p: LVParams):
-    """ẋ of eqs. (3)-(4); ``u`` = δ_f (rad), the applied equivalent deflection."""
-    w = x[3:]
+def forcing(t, p: LVParams):
+    """The time-only inputs of the dynamics: (J(t), J̇(t), D(t)) (``Plant.forcing``)."""
     j, j_dot = inertia(t, p)
-    moment = control_effectiveness(p) * u + disturbance_torque(t, p.disturbance)
+    return j, j_dot, disturbance_torque(t, p.disturbance)
+
+
+def dynamics(t, x, u, p: LVParams, f=None):
+    """ẋ of eqs. (3)-(4); ``u`` = δ_f (rad), the applied equivalent deflection; ``f``:
+    ``forcing(t, p)`` when already evaluated."""
+    w = x[3:]
+    j, j_dot, torque = forcing(t, p) if f is None else f
+    moment = control_effectiveness(p) * u + torque
     moment = moment - p.jdot_gain * j_dot * w
     w_dot = _gyroscopic(w, j) + moment / j
     return jnp.concatenate([_z_apply(_trig(x), w), w_dot])
@@ -341,6 +349,7 @@ def actuate(t, u_cmd, astate, p: LVParams):
 PLANT = Plant(
     name="launch-vehicle",
     dynamics=dynamics,
+    forcing=forcing,
     error=error,
     actuate=actuate,
     actuator_init=actuator_init,

@@ -583,20 +583,22 @@ def true_inertia(p: Params):
     return jnp.asarray(p.inertia) + jnp.asarray(p.dI)
 
 
-def rotational(t, omega, M, p: Params):
-    """ω̇ = J_t⁻¹(M + ΔD(t) − ω × J_t ω), J_t = J + ΔJ (eqs. (7)-(9) with a full tensor)."""
+def rotational(t, omega, M, p: Params, dD=None):
+    """ω̇ = J_t⁻¹(M + ΔD(t) − ω × J_t ω), J_t = J + ΔJ (eqs. (7)-(9) with a full tensor);
+    ``dD``: ΔD(t) when already evaluated."""
     J = true_inertia(p)
-    rhs = M + disturbance(t, p) - _cross(omega, _mv(J, omega))
+    rhs = M + (disturbance(t, p) if dD is None else dD) - _cross(omega, _mv(J, omega))
     return _mv(_inv3(J), rhs)
 
 
-def dynamics(t, x, u, p: Params):
+def dynamics(t, x, u, p: Params, dD=None):
     """ẋ (12,) of the 6-DOF model: eqs. (1)-(6), (10)-(12) and (7)-(9) with u = M (3,) ft·lbf
-    and the true inertia and disturbance."""
+    and the true inertia and disturbance; ``dD``: ΔD(t) when already evaluated (the plant's
+    ``forcing``)."""
     xt, theta, omega = x[:6], x[6:9], x[9:12]
     dxt = translational(xt, theta[0], theta[2], p)
     dth = _attitude_rate(xt, dxt, theta, omega, p)
-    return jnp.concatenate([dxt, dth, rotational(t, omega, u, p)])
+    return jnp.concatenate([dxt, dth, rotational(t, omega, u, p, dD)])
 
 
 # -- path outputs, eqs. (13)-(15) ----------------------------------------------------------------

@@ -90,6 +90,7 @@ def _command(x, ref: gd.GuidanceRef, p):
 PLANT = Plant(
     name="reentry",
     dynamics=rv.dynamics,
+    forcing=rv.disturbance,
     error=_error,
     output=_output,
     within_bounds=rv.within_bounds,
@@ -111,6 +112,19 @@ def _with_path_signals(ctrl):
     return dataclasses.replace(ctrl, signals=signals)
 
 
+def _guidance_periods(gains, dt) -> int:
+    """Control periods per guidance update: ``GUIDANCE_PERIOD`` / ``dt`` (the control period), so
+    the guidance keeps its 0.1 s at any ``control_dt``; a period that does not divide 0.1 s is
+    refused."""
+    n = GUIDANCE_PERIOD / float(dt)
+    if abs(n - round(n)) > 1e-6 * n or round(n) < 1:
+        raise ValueError(
+            f"control_dt = {float(dt):g} s: the guidance runs every {GUIDANCE_PERIOD:g} s, which "
+            "must be a whole number of control periods"
+        )
+    return int(round(n))
+
+
 def _default_gains(task: str = "case1") -> CascadeGains:
     return CascadeGains(outer=gd.GuidanceGains(), inner=ra.default_gains(task or "case1"))
 
@@ -119,7 +133,7 @@ CONTROLLER = dataclasses.replace(
     cascade(
         _with_path_signals(gd.GUIDANCE),
         ra.ATTITUDE,
-        every=int(round(GUIDANCE_PERIOD / DT)),
+        every=_guidance_periods,
         hold="linear",
         name="tvhosm",
         description="trajectory-regulation guidance (TV-LQR, 10 Hz) over TV-HOSM attitude control",

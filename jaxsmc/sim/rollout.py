@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.metrics import streaming
-from jaxsmc.sim.integrators import INTEGRATOR_FNS
+from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_times
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Clock
 
@@ -179,6 +179,12 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         # Same t as time(k); t_go from the integer steps to go.
         return Clock.at(k, n_steps, dt, dtype, kc)
 
+    def forcing(k):
+        # The plant's time-only inputs at the step's stage times (None: the plant has none).
+        if plant.forcing is None:
+            return None
+        return tuple(plant.forcing(s, p) for s in stage_times(sc.integrator, time(k), dt))
+
     def measure(k, x):
         y = plant.output(x, p)
         if sc.sensor_noise is None:
@@ -198,9 +204,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     acc0 = acc_fns.init(e_probe.shape[-1], jnp.shape(u_probe)[-1], dtype)
 
     def integration_step(carry, cstates, log, held):
-        k, x, u, acc, fail = carry
+        k, x, u, acc, fail, ref, forc = carry
         t = time(k)
-        ref = sc.reference(t, x, rp)
         e = plant.error(x, ref, p)
         r = _command(plant, x, ref, p, e)
         if metric_signals:
@@ -208,7 +213,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
             acc_new = acc_fns.update(acc, k, t, e, r, u, dt, signals=sig)
         else:
             acc_new = acc_fns.update(acc, k, t, e, r, u, dt)
-        x_new = step_fn(plant.dynamics, t, x, u, p, dt)
+        x_new = step_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
         if plant.project is not None:
             x_new = plant.project(x_new, p)
         alive = fail < 0
@@ -217,13 +222,15 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         rec = _record(sc, cstates, t, x, u, ref, e, r, held) if log else None
         x = _tree_where(alive & ok, x_new, x)
         acc = _tree_where(alive, acc_new, acc)
-        return (k + 1, x, u, acc, fail), rec
+        # The next step's reference and forcing, carried: XLA:CPU then reads them from a buffer
+        # instead of re-evaluating them (sin ωt, ...) inside every kernel that uses them, once
+        # per output element (docs/performance.md, "Performance II").
+        return (k + 1, x, u, acc, fail, sc.reference(time(k + 1), x, rp), forcing(k + 1)), rec
 
     def control_period(carry, log=False):
-        k, x, cstate, astate, u, acc, fail = carry
+        k, x, cstate, astate, u, acc, fail, ref, forc = carry
         t = time(k)
         y = measure(k, x)
-        ref = sc.reference(t, x, rp)
         u_cmd, cstate_new = ctrl.call_step(gains, model, cstate, t, y, ref, kc * dt, clock(k))
         u_new, astate_new = plant.actuate(t, u_cmd, astate, p)
         alive = fail < 0
@@ -234,10 +241,12 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         held = (jnp.where(alive, u_cmd, jnp.zeros_like(u_cmd)), astate)
         # The surface sees the state before this sample's step, the signals the state after it.
         cstates = (log_cstate, cstate)
-        (k, x, u, acc, fail), recs = jax.lax.scan(
-            lambda c, _: integration_step(c, cstates, log, held), (k, x, u, acc, fail), length=kc
+        (k, x, u, acc, fail, ref, forc), recs = jax.lax.scan(
+            lambda c, _: integration_step(c, cstates, log, held),
+            (k, x, u, acc, fail, ref, forc),
+            length=kc,
         )
-        return (k, x, cstate, astate, u, acc, fail), recs
+        return (k, x, cstate, astate, u, acc, fail, ref, forc), recs
 
     def flat_periods(c, m):
         return jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c, length=m)[0]
@@ -263,6 +272,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         jnp.zeros_like(u_probe),
         acc0,
         jnp.full((), -1, jnp.int32),
+        ref0,
+        forcing(k0),
     )
 
     log = None
@@ -284,7 +295,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
 
         carry, recs = jax.lax.scan(log_block, carry0, length=n_steps // block)
         recs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
-        k, x, cstate, astate, u, _, _ = carry
+        k, x, cstate, astate, u, _, _, _, _ = carry
         t_end = time(k)
         ref = sc.reference(t_end, x, rp)
         e = plant.error(x, ref, p)
@@ -292,7 +303,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         r = _command(plant, x, ref, p, e)
         last = _record(sc, (cstate, cstate), t_end, x, u, ref, e, r, held)
         log = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), recs, last)
-    k, x, cstate, _, u, acc, fail = carry
+    k, x, cstate, _, u, acc, fail, _, _ = carry
     return RolloutResult(acc_fns.finalize(acc, n_steps, dt), x, fail, log)
 
 

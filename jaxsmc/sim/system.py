@@ -48,6 +48,13 @@ class Plant:
     - ``project(x, p) -> x`` (optional): applied to the state after every integration step (e.g.
       renormalise a quaternion, wrap an angle); None: no projection. The initial state is not
       projected.
+    - ``forcing(t, p) -> f`` (optional): the dynamics' inputs that depend on time and parameters
+      but not on the state (disturbances, fuel use J(t), ...). When set, the rollout evaluates it
+      once per integrator stage time for the whole step and calls ``dynamics(t, x, u, p, f)``
+      with ``f = forcing(t, p)``; ``dynamics`` must give the same ẋ as without ``f`` (it computes
+      ``forcing(t, p)`` itself when called with four arguments). On XLA:CPU this stops the
+      time-only terms (sin ωt, ...) from being re-evaluated inside every kernel that reads them
+      (docs/performance.md, "Performance II").
     - ``error_names``: labels of the components of ``e`` (for reports).
 
     The state ``x`` may be any pytree of arrays (a 1-D vector is the common case); ``dynamics``
@@ -66,6 +73,7 @@ class Plant:
     error_names: tuple[str, ...] = ()
     state_names: tuple[str, ...] = ()
     project: Callable[..., Any] | None = None
+    forcing: Callable[..., Any] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
