@@ -1,10 +1,10 @@
 """Benchmarks of jaxsmc against the usual alternatives: the ``jaxsmc bench`` command and study.
 
 They live beside the package, not in it (as diffrax and gymnax keep theirs): ``harness`` holds the
-measurements, ``reference_lv``/``reference_flexarm``/``reference_hsv``/``reference_reentry`` the NumPy and
-Numba versions of the four closed loops. ``jaxsmc bench`` runs them from a source checkout; an installed wheel
-has no references and says so. Benchmarks only: the tests check that the references agree and
-that ``--quick`` runs, never a speed.
+measurements, ``reference_lv``/``reference_flexarm``/``reference_hsv``/``reference_reentry`` the
+NumPy and Numba versions of the four closed loops. ``jaxsmc bench`` runs them from a source
+checkout; an installed wheel has no references and says so. Benchmarks only: the tests check that
+the references agree and that ``--quick`` runs, never a speed.
 """
 
 from __future__ import annotations

@@ -22,9 +22,10 @@ Every measurement runs in a fresh child process (``python -m benchmarks.harness 
 size's peak RSS does not mask another's and each gets its own XLA/Numba/BLAS thread settings. Per
 child: jaxsmc's ``batch_rollout`` at one N (trace and compile timed apart from the runs; runs
 repeated, median reported; throughput = samples × steps / wall time), or the three references of
-``reference_lv``/``reference_flexarm``/``reference_hsv``/``reference_reentry`` — each first checked against jaxsmc in
-float64 on the same samples, then timed. The jaxsmc child at N = 8 192 also measures XLA's cost
-analysis of one closed-loop step and a dense float32 matmul's FLOP/s, for the roofline fraction.
+``reference_lv``/``reference_flexarm``/``reference_hsv``/``reference_reentry`` — each first checked
+against jaxsmc in float64 on the same samples, then timed. The jaxsmc child at N = 8 192 also
+measures XLA's cost analysis of one closed-loop step and a dense float32 matmul's FLOP/s, for the
+roofline fraction.
 """
 
 from __future__ import annotations

@@ -2,14 +2,15 @@
 
     python studies/benchmarks.py [--smoke] [--gpu] [--rounds K] [--out DIR]
 
-The full sweep (≲ 15 min on 2 cores for the lv and flexarm loops, longer with all four) runs ``benchmarks.harness.run`` with the full plan (jaxsmc
-at N = 1 … 65 536 on every loop of ``harness.LOOPS``, the three references checked then
-timed, float32 and float64, cost analysis and matmul roofline), then measures memory and compile
-time against the horizon (1, 10, 60 s at 65 536 samples), cost against the fuzzy rule count, and
-how far float64 runs of a sign-switched loop drift apart with the horizon, and repeats the headline
-comparison (lv, N = 8 192, against NumPy vectorised and Numba) ``--rounds`` times. ``--gpu`` sizes
-jaxsmc for 10⁶ samples on an accelerator (the references stay on the host CPU). ``--smoke`` is a
-seconds-long version for the tests. Writes ``results.json``, ``report.md`` and log-log figures.
+The full sweep (≲ 15 min on 2 cores for the lv and flexarm loops, longer with all four) runs
+``benchmarks.harness.run`` with the full plan (jaxsmc at N = 1 … 65 536 on every loop of
+``harness.LOOPS``, the three references checked then timed, float32 and float64, cost analysis and
+matmul roofline), then measures memory and compile time against the horizon (1, 10, 60 s at 65 536
+samples), cost against the fuzzy rule count, and how far float64 runs of a sign-switched loop drift
+apart with the horizon, and repeats the headline comparison (lv, N = 8 192, against NumPy
+vectorised and Numba) ``--rounds`` times. ``--gpu`` sizes jaxsmc for 10⁶ samples on an accelerator
+(the references stay on the host CPU). ``--smoke`` is a seconds-long version for the tests. Writes
+``results.json``, ``report.md`` and log-log figures.
 """
 
 from __future__ import annotations
