@@ -156,6 +156,26 @@ def test_decoupling_control_inverts_model():
     np.testing.assert_allclose(a + b @ u, u_s, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("scale", [1.0, 1e-8, 1e8])
+def test_closed_form_3x3_solve_matches_lapack_in_float32(scale):
+    """The cofactor solve of a 3×3 B_n (the RLV's B = R J⁻¹ is ~1e-8) against float64 LAPACK:
+    error within a few float32 ulp times the condition number, at any scale; 4×4 still solves."""
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for _ in range(300):
+        m = (rng.standard_normal((3, 3)) + 2.0 * np.eye(3)) * scale
+        v = rng.standard_normal(3)
+        m32, v32 = jnp.asarray(m, jnp.float32), jnp.asarray(v, jnp.float32)
+        got = np.asarray(tv.decoupling_control(v32, None, m32), np.float64)
+        want = np.linalg.solve(m, v)
+        err = np.max(np.abs(got - want)) / np.max(np.abs(want))
+        worst = max(worst, err / np.linalg.cond(m))
+    assert worst < 8 * np.finfo(np.float32).eps, worst
+    m4 = rng.standard_normal((4, 4)) + 4 * np.eye(4)
+    u4 = tv.decoupling_control(jnp.ones(4), None, jnp.asarray(m4))
+    np.testing.assert_allclose(m4 @ np.asarray(u4), np.ones(4), rtol=1e-5, atol=1e-5)
+
+
 def test_gains_validate_names_field_and_value():
     tv.default_gains("case1").validate()
     tv.default_gains("case2", tf=10.0).validate()

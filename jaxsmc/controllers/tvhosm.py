@@ -208,10 +208,32 @@ def discontinuous_input(gains, xi, pd):
     return p_f - p_i / c_m - gains.G * switch(s, gains.switching), s
 
 
+def _solve3(m, v):
+    """m⁻¹ v for a 3×3 ``m`` by cofactors (Cramer), ``m`` scaled by its largest entry first (the
+    RLV's B = R J⁻¹ is ~1e-8 in slug ft²: its determinant would underflow float32)."""
+    s = jnp.max(jnp.abs(m))
+    m = m / s
+    c0 = jnp.stack([m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1], m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2],
+                    m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]])  # fmt: skip
+    c1 = jnp.stack([m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2], m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0],
+                    m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]])  # fmt: skip
+    c2 = jnp.stack([m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1], m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2],
+                    m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]])  # fmt: skip
+    det = m[0, 0] * c0[0] + m[0, 1] * c0[1] + m[0, 2] * c0[2]
+    # (m⁻¹)[i, j] = c_j[i] / det, so m⁻¹ v = (c0 v0 + c1 v1 + c2 v2) / det.
+    return (c0 * v[0] + c1 * v[1] + c2 * v[2]) / (det * s)
+
+
 def decoupling_control(u_s, a_n=None, b_n=None):
-    """u = B_n⁻¹(−A_n + u_s), eq. (32); ``a_n`` None: 0, ``b_n`` None: the identity."""
+    """u = B_n⁻¹(−A_n + u_s), eq. (32); ``a_n`` None: 0, ``b_n`` None: the identity. A 3×3 B_n
+    is solved in closed form (``_solve3``: a batched LAPACK LU was a quarter of the RLV loop's
+    step on XLA:CPU), any other size with ``jnp.linalg.solve``."""
     v = u_s if a_n is None else u_s - a_n
-    return v if b_n is None else jnp.linalg.solve(b_n, v)
+    if b_n is None:
+        return v
+    if jnp.shape(b_n) == (3, 3):
+        return _solve3(b_n, v)
+    return jnp.linalg.solve(b_n, v)
 
 
 @pytree_dataclass
