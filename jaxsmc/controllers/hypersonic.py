@@ -402,7 +402,7 @@ def _nn_virtual(kind, g, model, st, y, ref):
     e_eta = eta - eta_p
     phi = rbf.basis(eta, g.centres_eta, g.widths_eta, g.scale_eta)
     ue = smooth_unit(e_eta, g.eps_xi_eta)
-    est = mtv(st.theta_eta, phi) + st.xi_eta * ue
+    est = rbf.weighted(st.theta_eta, phi) + st.xi_eta * ue
     omega_c = mv(a11_inv(eta, tr), -g.k1 * e_eta - _inner_known(model, eta, tr, q) - est + ff)
     omega_v = omega_c - mv(st.w_a, omega_c)
     return e_eta, phi, ue, omega_c, omega_v, rates, tr, q
@@ -454,7 +454,7 @@ def _nn_step(kind):
             -g.k2 * e_om
             - g.c * st.vartheta * e_om
             - _outer_known(model, eta, omega, q)
-            - mtv(st.theta_omega, phi_om)
+            - rbf.weighted(st.theta_omega, phi_om)
             - st.xi_omega * uo
             + wfd
         )
@@ -523,7 +523,7 @@ def _mrac_virtual(g, model, st, y, ref):
     phi_eta, phi_om = _mrac_regressors(g, eta, omega)
     eta_m_dot = g.am * (ref.pos - st.eta_m)
     e_eta = eta - st.eta_m
-    v = -g.k1 * e_eta - _inner_known(model, eta, tr, q) - mtv(st.theta_eta, phi_eta) + eta_m_dot
+    v = -g.k1 * e_eta - _inner_known(model, eta, tr, q) - rbf.weighted(st.theta_eta, phi_eta) + eta_m_dot
     omega_c = mv(a11_inv(eta, tr), v)
     omega_v = omega_c - mv(st.w_a, omega_c)
     return e_eta, phi_eta, phi_om, eta_m_dot, omega_c, omega_v, tr, q
@@ -558,7 +558,7 @@ def _mrac_step(g, model, st, t, y, ref, dt):
         -g.k2 * e_om
         - mtv(A11, e_eta)
         - _outer_known(model, eta, omega, q)
-        - mtv(st.theta_omega, phi_om)
+        - rbf.weighted(st.theta_omega, phi_om)
         + wfd
     )
     delta_c = mv(inv3(B), v)

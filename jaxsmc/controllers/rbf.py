@@ -13,14 +13,32 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["basis", "diagonal_centres"]
+__all__ = ["basis", "diagonal_centres", "weighted"]
 
 
 def basis(z, centres, widths, scale):
     """Φ(z / scale), shape (l,): input ``z`` (q,), ``centres`` (l, q) and ``widths`` (l,) in the
     scaled coordinates, ``scale`` (q,)."""
     d = (z / scale)[None, :] - centres
-    return jnp.exp(-jnp.sum(d * d, axis=1) / (widths * widths))
+    return jnp.exp(-_sum_columns(d * d) / (widths * widths))
+
+
+def _sum_columns(a):
+    """Σ_k a[:, k] as explicit adds: under vmap XLA:CPU hands a small ``jnp.sum`` to YNNPACK as
+    a kernel of its own, slower than the adds fused into their consumer (docs/performance.md)."""
+    out = a[:, 0]
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k]
+    return out
+
+
+def weighted(theta, phi):
+    """Θᵀ Φ = Σ_j Φ_j Θ[j, :] for ``theta`` (l, n) and ``phi`` (l,), as explicit adds (see
+    ``_sum_columns``)."""
+    out = phi[0] * theta[0]
+    for j in range(1, theta.shape[0]):
+        out = out + phi[j] * theta[j]
+    return out
 
 
 def diagonal_centres(q: int, nodes: int = 9, span: float = 1.0, width: float = 1.0):
