@@ -523,7 +523,12 @@ def _mrac_virtual(g, model, st, y, ref):
     phi_eta, phi_om = _mrac_regressors(g, eta, omega)
     eta_m_dot = g.am * (ref.pos - st.eta_m)
     e_eta = eta - st.eta_m
-    v = -g.k1 * e_eta - _inner_known(model, eta, tr, q) - rbf.weighted(st.theta_eta, phi_eta) + eta_m_dot
+    v = (
+        -g.k1 * e_eta
+        - _inner_known(model, eta, tr, q)
+        - rbf.weighted(st.theta_eta, phi_eta)
+        + eta_m_dot
+    )
     omega_c = mv(a11_inv(eta, tr), v)
     omega_v = omega_c - mv(st.w_a, omega_c)
     return e_eta, phi_eta, phi_om, eta_m_dot, omega_c, omega_v, tr, q
