@@ -17,6 +17,7 @@ from jaxsmc.plants import flexible_arm as arm
 from jaxsmc.plants import launch_vehicle as lv
 from jaxsmc.sim import batch
 from jaxsmc.sim.batch import run_batch
+from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_times
 from jaxsmc.sim.rollout import _all_finite, rollout
 
@@ -157,3 +158,21 @@ def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
     for key in ("iae", "ise", "peak"):
         a, b = (np.asarray(r.metrics[key]) for r in got)
         assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(a)), key
+
+
+def test_materialize_is_the_identity_under_jit_vmap_and_grad():
+    """The kernel boundary changes no value: jitted, vmapped (unbatched and batched t: the cond,
+    then the select it becomes), differentiated; the RLV plant uses it (docs/performance.md)."""
+    x = jnp.asarray(np.random.default_rng(3).standard_normal((5, 3)), jnp.float32)
+    t = jnp.asarray(0.25, jnp.float32)
+
+    def f(xx, tt):
+        return materialize({"a": xx, "b": 2.0 * xx}, tt)
+
+    got = jax.jit(jax.vmap(f, in_axes=(0, None)))(x, t)
+    np.testing.assert_array_equal(got["a"], x)
+    np.testing.assert_array_equal(got["b"], 2.0 * x)
+    batched_t = jax.vmap(f)(x, jnp.full((5,), 0.25))
+    np.testing.assert_array_equal(batched_t["a"], x)
+    g = jax.grad(lambda xx: jnp.sum(materialize(xx * xx, t)))(x)
+    np.testing.assert_array_equal(g, 2.0 * x)

@@ -76,6 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.pytree import check_finite, check_nonnegative, check_positive, pytree_dataclass
+from jaxsmc.sim.fusion import materialize
 
 __all__ = [
     "STATE_NAMES",
@@ -455,19 +456,23 @@ def gravity(h, p: Params):
 
 
 # -- translational motion, eqs. (1)-(6) ----------------------------------------------------------
-def translational(xt, alpha, sigma, p: Params):
-    """ẋt of eqs. (1)-(6) (Vinh), xt = (h, θ lon, φ lat, V, γ, χ) shape (6,), α and σ (rad).
+def _trig(h, lat, gam, chi, alpha, beta, sigma, p: Params):
+    """(sin γ, cos γ, sin χ, cos χ, sin φ, cos φ, sin σ, cos σ, sin α, cos α, sin β, cos β, ρ)
+    stacked (13,): the transcendentals ``_translational`` and ``_attitude_rate`` share."""
+    a = jnp.stack([gam, chi, lat, sigma, alpha, beta])
+    sc = jnp.stack([jnp.sin(a), jnp.cos(a)], axis=1).reshape(-1)
+    return jnp.concatenate([sc, density(h, p)[None]])
 
-    Point mass over a spherical Earth rotating at ``p.Omega``, V relative to the Earth, χ from
-    north positive to the east, g = μ/r². Jittable, vmappable, differentiable."""
-    h, lat, V, gam, chi = xt[0], xt[2], xt[3], xt[4], xt[5]
+
+def _translational(xt, alpha, p: Params, tr):
+    """``translational`` with ``tr = _trig(...)`` already evaluated."""
+    h, V = xt[0], xt[3]
+    sg, cg, sc, cc, sp, cp, ss, cs = (tr[i] for i in range(8))
     r = p.RE + h
     g = (p.mu / r) / r
-    L, D = aero_forces(h, V, alpha, p)
-    sg, cg = jnp.sin(gam), jnp.cos(gam)
-    sc, cc = jnp.sin(chi), jnp.cos(chi)
-    sp, cp = jnp.sin(lat), jnp.cos(lat)
-    ss, cs = jnp.sin(sigma), jnp.cos(sigma)
+    qs = 0.5 * tr[12] * V * V * p.S
+    cl, cd = aero_coefficients(alpha, p)
+    L, D = qs * cl, qs * cd
     W = p.Omega
     w2r = W * W * r
     h_dot = V * sg
@@ -489,6 +494,15 @@ def translational(xt, alpha, sigma, p: Params):
     return jnp.stack([h_dot, lon_dot, lat_dot, V_dot, gam_dot, chi_dot])
 
 
+def translational(xt, alpha, sigma, p: Params):
+    """ẋt of eqs. (1)-(6) (Vinh), xt = (h, θ lon, φ lat, V, γ, χ) shape (6,), α and σ (rad).
+
+    Point mass over a spherical Earth rotating at ``p.Omega``, V relative to the Earth, χ from
+    north positive to the east, g = μ/r². Jittable, vmappable, differentiable."""
+    tr = _trig(xt[0], xt[2], xt[4], xt[5], alpha, jnp.zeros_like(alpha), sigma, p)
+    return _translational(xt, alpha, p, tr)
+
+
 # -- attitude kinematics, eqs. (10)-(12) ---------------------------------------------------------
 def kinematics_matrix(alpha, beta):
     """R(α, β) = ∂Θ̇/∂ω (3, 3), Θ = (α, β, σ): rows (−cα tβ, 1, −sα tβ), (sα, 0, −cα),
@@ -508,20 +522,16 @@ def kinematics_matrix(alpha, beta):
     )
 
 
-def _attitude_rate(xt, dxt, theta, omega, p: Params, coupling: bool = True):
-    alpha, beta, sigma = theta[0], theta[1], theta[2]
+def _attitude_rate(xt, dxt, theta, omega, p: Params, coupling: bool = True, tr=None):
+    """Θ̇ (3,); ``tr``: ``_trig`` at (xt, θ) when already evaluated."""
+    if tr is None:
+        tr = _trig(xt[0], xt[2], xt[4], xt[5], theta[0], theta[1], theta[2], p)
+    sg, cg, sc, cc, sp, cp, ss, cs, sa, ca, sb, cb = (tr[i] for i in range(12))
     P, Q, Rr = omega[0], omega[1], omega[2]
-    sa, ca = jnp.sin(alpha), jnp.cos(alpha)
-    sb, cb = jnp.sin(beta), jnp.cos(beta)
     tb = sb / cb
     pr = P * ca + Rr * sa
     if coupling:
-        lat, gam, chi = xt[2], xt[4], xt[5]
         lon_dot, lat_dot, gam_dot, chi_dot = dxt[1], dxt[2], dxt[4], dxt[5]
-        sg, cg = jnp.sin(gam), jnp.cos(gam)
-        sc, cc = jnp.sin(chi), jnp.cos(chi)
-        sp, cp = jnp.sin(lat), jnp.cos(lat)
-        ss, cs = jnp.sin(sigma), jnp.cos(sigma)
         lam = lon_dot + p.Omega
         w1 = -chi_dot * sg - lat_dot * sc * cg + lam * (cp * cc * cg + sp * sg)
         w2 = gam_dot - lat_dot * cc - lam * cp * sc
@@ -596,8 +606,11 @@ def dynamics(t, x, u, p: Params, dD=None):
     and the true inertia and disturbance; ``dD``: ΔD(t) when already evaluated (the plant's
     ``forcing``)."""
     xt, theta, omega = x[:6], x[6:9], x[9:12]
-    dxt = translational(xt, theta[0], theta[2], p)
-    dth = _attitude_rate(xt, dxt, theta, omega, p)
+    # The shared transcendentals, then the translational rates (which the attitude rows read),
+    # each evaluated once per call instead of once per ẋ row that reads them (``materialize``).
+    tr = materialize(_trig(xt[0], xt[2], xt[4], xt[5], theta[0], theta[1], theta[2], p), t)
+    dxt = materialize(_translational(xt, theta[0], p, tr), t)
+    dth = _attitude_rate(xt, dxt, theta, omega, p, tr=tr)
     return jnp.concatenate([dxt, dth, rotational(t, omega, u, p, dD)])
 
 
