@@ -66,7 +66,7 @@ def stack_samples(outs: list[dict]) -> dict:
 class BatchProblem:
     """Host arrays of one batch, sample axis last: true plant ``p``, nominal model ``m``, gains
     ``g``, reference ``r`` (shared: trailing axis 1), ``x0`` (n_x, N), ``dt``, ``n_steps`` and
-    ``kc`` (integration steps per control sample). Shared by the arm and HSV references."""
+    ``kc`` (integration steps per control sample). Shared by every reference."""
 
     p: dict
     m: dict
@@ -101,8 +101,13 @@ class BatchProblem:
         )
 
     def astype(self, dtype):
+        """Every floating array cast to ``dtype`` (integer ones, e.g. fault kinds, kept)."""
+
         def cast(d):
-            return {k: v.astype(dtype) for k, v in d.items()}
+            return {
+                k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) else v
+                for k, v in d.items()
+            }
 
         return dataclasses.replace(
             self,

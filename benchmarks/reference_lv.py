@@ -37,6 +37,7 @@ import numpy as np
 
 from benchmarks.reference_common import (
     METRIC_KEYS,
+    BatchProblem,
     accumulate,
     batched,
     first,
@@ -53,67 +54,19 @@ _A_PINV = eng.ALLOCATION_PINV  # (8, 3)
 
 
 @dataclasses.dataclass
-class LVProblem:
-    """Host float64 arrays of one batch; every per-sample array has the sample axis last.
+class LVProblem(BatchProblem):
+    """Host float64 arrays of one batch (``BatchProblem``: sample axis last, ``p`` per sample,
+    ``m``, ``g``, ``r`` shared with a trailing axis of 1); ``slosh``/``aero`` the disturbance
+    switches. The gains' ``centres`` (m, q) carry no trailing axis."""
 
-    ``p`` true plant (per sample), ``m`` nominal model, ``g`` gains, ``r`` reference parameters
-    (shared, with a trailing axis of 1 so they broadcast), ``x0`` (6, N); ``slosh``/``aero`` the
-    disturbance switches; ``dt``, ``n_steps``, ``kc`` (steps per control period).
-    """
-
-    p: dict
-    m: dict
-    g: dict
-    r: dict
-    x0: np.ndarray
-    slosh: bool
-    aero: bool
-    dt: float
-    n_steps: int
-    kc: int
-
-    @property
-    def n(self) -> int:
-        return self.x0.shape[-1]
+    slosh: bool = False
+    aero: bool = False
 
     def sample(self, i: int) -> LVProblem:
         """Sample ``i`` alone, its arrays without the trailing sample axis."""
+        one = super().sample(i)
         return dataclasses.replace(
-            self,
-            p={k: v[..., i] for k, v in self.p.items()},
-            m={k: v[..., 0] for k, v in self.m.items()},
-            g={k: v if k == "centres" else v[..., 0] for k, v in self.g.items()},
-            r={k: v[..., 0] for k, v in self.r.items()},
-            x0=self.x0[:, i],
-        )
-
-    def astype(self, dtype) -> LVProblem:
-        """Every floating array cast to ``dtype`` (NumPy's float64 sin/cos are scalar code on
-        some builds, its float32 ones SIMD: the vectorised reference is timed in both)."""
-
-        def cast(d):
-            return {
-                k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) else v
-                for k, v in d.items()
-            }
-
-        return dataclasses.replace(
-            self,
-            p=cast(self.p),
-            m=cast(self.m),
-            g=cast(self.g),
-            r=cast(self.r),
-            x0=self.x0.astype(dtype),
-        )
-
-    @property
-    def dtype(self):
-        return self.x0.dtype
-
-    def head(self, n: int) -> LVProblem:
-        """The first ``n`` samples."""
-        return dataclasses.replace(
-            self, p={k: v[..., :n] for k, v in self.p.items()}, x0=self.x0[:, :n]
+            one, g={k: v if k == "centres" else v[..., 0] for k, v in self.g.items()}
         )
 
 

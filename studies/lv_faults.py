@@ -354,6 +354,18 @@ def sweep_figure(sw, out):
     return save(fig, out / "control_period_sweep.png").name
 
 
+def _below_claim(res, key: str) -> str:
+    """The controllers (with their discretisation) whose peak error ``key`` ("peak_rad" or
+    "peak_deg") is below the paper's bound in every scenario, or "none"."""
+    names = [
+        f"{c} ({disc})"
+        for disc in DISCRETIZATIONS
+        for c in CONTROLLERS
+        if all(max(res[disc][key][n][c][a]["max"] for a in AXES) < CLAIM[n] for n in SCENARIOS)
+    ]
+    return ", ".join(names) or "none"
+
+
 def main():
     args = parse_args(__doc__.splitlines()[0], "out/lv_faults")
     # res[disc][key][scenario][controller]
@@ -442,30 +454,8 @@ def main():
         f"# Paper A: launch vehicle with actuator faults{' (smoke run)' if args.smoke else ''}",
         "",
         "**Conclusion.** Below the paper's bounds (0.004 in §3.1, 0.003 in §3.2) read in "
-        "radians: "
-        + ", ".join(
-            f"{c} ({disc})"
-            for disc in DISCRETIZATIONS
-            for c in CONTROLLERS
-            if all(
-                max(res[disc]["peak_rad"][n][c][a]["max"] for a in AXES) < CLAIM[n]
-                for n in SCENARIOS
-            )
-        )
-        + "; read in degrees: "
-        + (
-            ", ".join(
-                f"{c} ({disc})"
-                for disc in DISCRETIZATIONS
-                for c in CONTROLLERS
-                if all(
-                    max(res[disc]["peak_deg"][n][c][a]["max"] for a in AXES) < CLAIM[n]
-                    for n in SCENARIOS
-                )
-            )
-            or "none"
-        )
-        + ". Tables per scenario follow.",
+        f"radians: {_below_claim(res, 'peak_rad')}; read in degrees: "
+        f"{_below_claim(res, 'peak_deg')}. Tables per scenario follow.",
         "",
         f"Peak |error| within {WINDOW:g} s after each fault onset, per axis (max over the "
         "windows). The paper claims errors below 0.004 (§3.1) and 0.003 (§3.2) without a unit; "
