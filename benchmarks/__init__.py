@@ -29,6 +29,8 @@ def check(args) -> list[str]:
         )
     if args.devices is not None and args.devices < 1:
         raise ValueError(f"--devices must be >= 1, got {args.devices}")
+    if args.rounds < 1:
+        raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
     if args.json:
         from jaxsmc.analysis.storage import check_writable
 
@@ -42,7 +44,8 @@ def run(args) -> int:
     from benchmarks import harness
 
     loops = check(args)
-    results = harness.run(harness.plan(quick=args.quick, devices=args.devices), loops=loops)
+    p = harness.plan(quick=args.quick, devices=args.devices, rounds=args.rounds)
+    results = harness.run(p, loops=loops)
     print(harness.format_table(results))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

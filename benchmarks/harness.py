@@ -201,10 +201,23 @@ LOOPS = {
 
 def draw_batch(sc, sampler, n: int, seed: int = 0):
     """Samples 0..n−1 of ``sampler`` around ``sc`` as one batched Scenario (as batch_rollout
-    draws them: sample i from fold_in(key, i))."""
+    draws them: sample i from fold_in(key, i)).
+
+    Reference parameters the sampler leaves alone (the RLV's guidance table, 1549 × 20 values)
+    come back as read-only NumPy views with a zero stride on the sample axis instead of one copy
+    per sample (1 GB at N = 8 192 in float32); a sampler that disperses them gets its copies."""
     key = jax.random.key(seed)
-    batch = jax.jit(jax.vmap(lambda i: draw(sc, sampler, key, i)))(jnp.arange(n))
-    return batch.replace(t_final=sc.t_final)
+    one = lambda i: draw(sc, sampler, key, i)  # noqa: E731
+    shape = jax.eval_shape(one, 0)  # the drawn structure (a sampler may change static fields)
+    shared = jax.tree_util.tree_map(lambda _: 0, shape.replace(ref_params=None))
+    try:  # out_axes None: vmap refuses it when ref_params depend on the sample
+        batch = jax.jit(jax.vmap(one, out_axes=shared))(jnp.arange(n))
+    except ValueError:
+        return jax.jit(jax.vmap(one))(jnp.arange(n)).replace(t_final=sc.t_final)
+    views = jax.tree_util.tree_map(
+        lambda a: np.broadcast_to(np.asarray(a), (n,) + np.shape(a)), batch.ref_params
+    )
+    return batch.replace(t_final=sc.t_final, ref_params=views)
 
 
 # -- cost analysis ----------------------------------------------------------------------------
@@ -493,6 +506,14 @@ def _task_references(spec: dict) -> dict:
     loop = LOOPS[spec["loop"]]
     ref = loop.reference_module()
     out = {"timing": {}}
+    if spec.get("timing_only"):  # a later round: the impls given passed the first round's check
+        sizes = spec["sizes"]
+        for impl in spec["impls"]:
+            n, t_final, dtype = sizes[impl]
+            fn = _ref_fn(ref, impl)
+            out["timing"][impl] = _time_reference(loop, ref, fn, n, t_final, dtype, spec["repeats"])
+        out["peak_rss_mb"] = _rss_mb()
+        return out
     if _ref_fn(ref, "numba") is not None:
         sc, sampler = loop.build(0.002)
         t0 = time.perf_counter()
@@ -594,7 +615,10 @@ class Plan:
     ``references``: time the references too; ``vmap_ns``: {loop: sizes at which one
     ``batch_rollout`` of exactly N is timed too, next to ``run_batch``'s blocks}; ``ref_by_n``:
     {reference: ((N, horizon s), ...)} further sizes to time it at; ``ref_sizes_by_loop``:
-    {loop: {reference: (N, t_final, dtype)}} replacing ``ref_sizes`` for that loop.
+    {loop: {reference: (N, t_final, dtype)}} replacing ``ref_sizes`` for that loop; ``rounds``:
+    how many times jaxsmc at ``REF_N`` and the references that passed their check are timed back
+    to back, alternating (the ratios are then the medians of the rounds' paired ratios, so a slow
+    phase of a shared machine weighs on one round of both sides rather than on one side).
     """
 
     ns: dict
@@ -610,11 +634,21 @@ class Plan:
     vmap_ns: dict = dataclasses.field(default_factory=dict)
     ref_by_n: dict = dataclasses.field(default_factory=dict)
     ref_sizes_by_loop: dict = dataclasses.field(default_factory=dict)
+    rounds: int = 1
 
 
-def plan(quick: bool = False, gpu: bool = False, devices: int | None = None) -> Plan:
+def plan(
+    quick: bool = False, gpu: bool = False, devices: int | None = None, rounds: int = 1
+) -> Plan:
     """The quick plan (``jaxsmc bench --quick``, ~1-2 min on 2 cores), the full one, or the GPU
-    one (jaxsmc up to 2²⁰ ≈ 10⁶ samples; references on the host CPU as usual)."""
+    one (jaxsmc up to 2²⁰ ≈ 10⁶ samples; references on the host CPU as usual), with ``rounds``
+    paired timings of jaxsmc and the references (``Plan.rounds``)."""
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
+        raise ValueError(f"rounds must be an integer >= 1, got {rounds!r}")
+    return dataclasses.replace(_plan(quick, gpu, devices), rounds=rounds)
+
+
+def _plan(quick: bool, gpu: bool, devices: int | None) -> Plan:
     devices = cores() if devices is None else devices
     if gpu:
         ns = (1, 1024, 8192, 65536, 262144, 1048576)
@@ -799,9 +833,43 @@ def run(p: Plan | None = None, loops=tuple(LOOPS), progress=print) -> dict:
                 },
                 None,
             )
+        for r in range(2, p.rounds + 1):
+            _next_round(res, name, p, r, progress)
         out["loops"][name] = _summarise(res)
     out["machine"]["load_average_end"] = list(os.getloadavg())
     return out
+
+
+def _next_round(res: dict, name: str, p: Plan, r: int, progress) -> None:
+    """Round ``r`` of ``Plan.rounds``: jaxsmc at ``REF_N`` as the first round ran it, then the
+    references that passed the first round's check, timed again; appended to ``res["rounds"]``
+    (round 1 is the main measurement)."""
+    first = res["jaxsmc"].get(str(REF_N))
+    if first is None:
+        return
+    progress(f"[bench] {name}: round {r}/{p.rounds}: jaxsmc N={REF_N}, then the references")
+    spec = {
+        "loop": name,
+        "n": REF_N,
+        "t_final": first["n_steps"] * LOOPS[name].dt,
+        "repeats": p.repeats,
+    }
+    row = {"jaxsmc": _spawn("jaxsmc", spec, p.devices)["throughput"]}
+    passed = [i for i in REF_IMPLS if i in res.get("references", {}).get("timing", {})]
+    if passed:
+        timed = _spawn(
+            "references",
+            {
+                "loop": name,
+                "impls": passed,
+                "sizes": {**p.ref_sizes, **p.ref_sizes_by_loop.get(name, {})},
+                "repeats": p.repeats,
+                "timing_only": True,
+            },
+            None,
+        )["timing"]
+        row.update({i: t["throughput"] for i, t in timed.items()})
+    res.setdefault("rounds", []).append(row)
 
 
 def horizon_sweep(
@@ -879,6 +947,16 @@ def _summarise(res: dict) -> dict:
         by_n[impl].update({n: t["throughput"] for n, t in rows.items()})
     base = jx.get(str(REF_N), {}).get("throughput")
     ratios = {impl: base / thr[impl] for impl in REF_IMPLS if impl in thr and base}
+    rounds = {}
+    if res.get("rounds") and base:
+        # Paired rounds (round 1 is the main measurement): each ratio is taken within its round.
+        rows = [{"jaxsmc": base, **{i: thr[i] for i in ratios}}, *res["rounds"]]
+        rounds = {
+            "jaxsmc": [row["jaxsmc"] for row in rows],
+            **{i: [row[i] for row in rows if i in row] for i in ratios},
+            "ratios": {i: [row["jaxsmc"] / row[i] for row in rows if i in row] for i in ratios},
+        }
+        ratios = {i: statistics.median(v) for i, v in rounds["ratios"].items()}
     vbase = thr.get("jaxsmc_vmap", {}).get(str(REF_N))
     ratios_vmap = {impl: vbase / thr[impl] for impl in REF_IMPLS if impl in thr and vbase}
     head = jx.get(str(REF_N), {})
@@ -890,6 +968,7 @@ def _summarise(res: dict) -> dict:
         "throughput": thr,
         "throughput_by_n": by_n,
         "ratios": ratios,
+        "ratios_rounds": rounds,
         "ratios_vmap": ratios_vmap,
         "roofline_fraction": roofline,
         "compile_s": {n: r["compile_s"] for n, r in jx.items()},
@@ -914,10 +993,17 @@ def format_table(results: dict) -> str:
         for impl in REF_IMPLS:
             if impl in r["throughput"]:
                 t = r["references"]["timing"][impl]
-                lines.append(
+                line = (
                     f"  {impl:>17} N={t['n']:<6} {r['throughput'][impl]:10.3g} "
                     f"sample-steps/s   jaxsmc@{REF_N} is {r['ratios'].get(impl, 0):.3g}x"
                 )
+                per_round = r.get("ratios_rounds", {}).get("ratios", {}).get(impl)
+                if per_round:
+                    line += (
+                        f" (median of {len(per_round)} paired rounds: "
+                        f"{min(per_round):.3g}-{max(per_round):.3g})"
+                    )
+                lines.append(line)
         for impl, c in r.get("references", {}).get("check", {}).items():
             if "max_rel" in c:
                 lines.append(

@@ -590,6 +590,14 @@ def _bench_arguments(sp) -> None:
         help="host devices of the jaxsmc runs on CPU, an integer (default: one per core; "
         "overrides --cpu-devices for the benchmark)",
     )
+    sp.add_argument(
+        "--rounds",
+        type=_positive,
+        default=1,
+        metavar="R",
+        help="time jaxsmc at N=8192 and the references R times, alternating; the ratios are the "
+        "medians of the rounds' paired ratios (default: 1)",
+    )
 
 
 def _positive(text: str) -> int:

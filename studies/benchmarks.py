@@ -7,10 +7,11 @@ The full sweep (≲ 15 min on 2 cores for the lv and flexarm loops, longer with 
 ``harness.LOOPS``, the three references checked then timed, float32 and float64, cost analysis and
 matmul roofline), then measures memory and compile time against the horizon (1, 10, 60 s at 65 536
 samples), cost against the fuzzy rule count, and how far float64 runs of a sign-switched loop drift
-apart with the horizon, and repeats the headline comparison (lv, N = 8 192, against NumPy
-vectorised and Numba) ``--rounds`` times. ``--gpu`` sizes jaxsmc for 10⁶ samples on an accelerator
-(the references stay on the host CPU). ``--smoke`` is a seconds-long version for the tests. Writes
-``results.json``, ``report.md`` and log-log figures.
+apart with the horizon. Every loop's headline comparison (jaxsmc at N = 8 192 against the
+references) runs ``--rounds`` times in alternating children (``harness.Plan.rounds``) and its
+ratios are the medians of the paired rounds. ``--gpu`` sizes jaxsmc for 10⁶ samples on an
+accelerator (the references stay on the host CPU). ``--smoke`` is a seconds-long version for the
+tests. Writes ``results.json``, ``report.md`` and log-log figures.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def _plans(args):
                 "numba_float32": (64, 0.02, "float32"),
             },
         )
-    return harness.plan(gpu=args.gpu)
+    return harness.plan(gpu=args.gpu, rounds=max(1, args.rounds))
 
 
 def _figures(res: dict, sweeps: dict, out: Path) -> list[str]:
@@ -154,7 +155,7 @@ def _targets(res: dict, sweeps: dict) -> list[list]:
         ratios = lv["ratios"]
         for impl, goal in (
             ("numpy_loop", 3000),
-            ("numpy_vectorized", 3),
+            ("numpy_vectorized", 5),
             ("numba", 1.5),
             ("numba_float32", 1.5),
         ):
@@ -188,18 +189,15 @@ def _targets(res: dict, sweeps: dict) -> list[list]:
                     "yes" if ok else "no",
                 ]
             )
-    rr = sweeps.get("rounds", [])
-    for impl in ("numba", "numba_float32"):
-        key = f"ratio_{impl}"
-        if rr and key in rr[0]:
-            med = statistics.median(r[key] for r in rr)
-            spread = f"{min(r[key] for r in rr):.2f}-{max(r[key] for r in rr):.2f}"
+    for loop in ("flexarm", "hsv", "reentry"):  # issue 15: at least Numba at the same precision
+        ratio = res["loops"].get(loop, {}).get("ratios", {}).get("numba_float32")
+        if ratio is not None:
             rows.append(
                 [
-                    f"lv: jaxsmc / {impl}, median of {len(rr)} rounds",
-                    ">= 1.5",
-                    f"{med:.2f} (rounds {spread})",
-                    "yes" if med >= 1.5 else "no",
+                    f"{loop}: jaxsmc@8192 / numba_float32",
+                    ">= 1.0",
+                    f"{ratio:.3g}",
+                    "yes" if ratio >= 1.0 else "no",
                 ]
             )
     comp = [v for r in res["loops"].values() for v in r["compile_s"].values()]
@@ -372,23 +370,22 @@ def _report(res: dict, sweeps: dict, figures: list[str]) -> str:
             md_table(["loop", "XLA flags", "devices used", "sample-steps/s"], rows),
             "",
         ]
-    if sweeps.get("rounds"):
-        rr = sweeps["rounds"]
-        impls = [k for k in ("numpy_vectorized", "numba", "numba_float32") if k in rr[0]]
+    for loop, r in res["loops"].items():
+        rr = r.get("ratios_rounds")
+        if not rr:
+            continue
+        impls = [k for k in ("numpy_vectorized", "numba", "numba_float32") if k in rr["ratios"]]
         rows = [
-            [i + 1, f"{r['jaxsmc']:.3g}"]
-            + [v for k in impls for v in (f"{r[k]:.3g}", f"{r['ratio_' + k]:.2f}")]
-            for i, r in enumerate(rr)
+            [i + 1, f"{v:.3g}"]
+            + [x for k in impls for x in (f"{rr[k][i]:.3g}", f"{rr['ratios'][k][i]:.2f}")]
+            for i, v in enumerate(rr["jaxsmc"])
         ]
-        med = ["median", f"{statistics.median(r['jaxsmc'] for r in rr):.3g}"]
+        med = ["median", f"{statistics.median(rr['jaxsmc']):.3g}"]
         for k in impls:
-            med += [
-                f"{statistics.median(r[k] for r in rr):.3g}",
-                f"{statistics.median(r['ratio_' + k] for r in rr):.2f}",
-            ]
+            med += [f"{statistics.median(rr[k]):.3g}", f"{r['ratios'][k]:.2f}"]
         header = ["round", "jaxsmc"] + [h for k in impls for h in (k, f"jaxsmc / {k}")]
         out += [
-            f"## Repeated rounds (lv, N = {harness.REF_N})",
+            f"## Paired rounds ({loop}, N = {harness.REF_N}, sample-steps/s)",
             "",
             md_table(header, rows + [med]),
             "",
@@ -449,39 +446,9 @@ def _extra_args(p):
         "--rounds",
         type=int,
         default=3,
-        help="repeat the lv comparison at 8192 this many times for a median ratio (0: skip)",
+        help="time each loop's comparison at 8192 this many times, alternating, for median "
+        "ratios (0 or 1: once)",
     )
-
-
-def _rounds(p, rounds: int) -> list[dict]:
-    """The headline comparison again, ``rounds`` times in alternating children: jaxsmc
-    (``run_batch``) against NumPy vectorised and Numba at N = 8 192 on the launch vehicle. On a
-    shared machine one sweep's ratio can be off by ±20 %; the median of the rounds is quoted."""
-    steps = harness._steps_for(p, harness.REF_N)
-    rows = []
-    for r in range(rounds):
-        print(f"[bench] lv: round {r + 1}/{rounds} of jaxsmc against the references at 8192")
-        jx = harness._spawn(
-            "jaxsmc",
-            {"loop": "lv", "n": harness.REF_N, "t_final": steps * 1e-3, "repeats": p.repeats},
-            p.devices,
-        )
-        refs = harness._spawn(
-            "references",
-            {
-                "loop": "lv",
-                "impls": ["numpy_vectorized", "numba", "numba_float32"],
-                "sizes": p.ref_sizes,
-                "repeats": p.repeats,
-            },
-            None,
-        )
-        row = {"jaxsmc": jx["throughput"]}
-        for impl, t in refs["timing"].items():
-            row[impl] = t["throughput"]
-            row[f"ratio_{impl}"] = jx["throughput"] / t["throughput"]
-        rows.append(row)
-    return rows
 
 
 def main() -> int:
@@ -508,8 +475,6 @@ def main() -> int:
         }
         if not args.gpu:
             sweeps["flags"] = _flags_sweep(p)
-            if args.rounds > 0:
-                sweeps["rounds"] = _rounds(p, args.rounds)
     res["sweeps"] = sweeps
     figures = _figures(res, sweeps, args.out)
     write_json(args.out / "results.json", res)

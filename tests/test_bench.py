@@ -3,11 +3,13 @@
 Benchmarks, not timed tests: nothing here asserts a speed.
 """
 
+import dataclasses
 import json
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -102,6 +104,46 @@ def test_gpu_plan_is_sized_for_a_million_samples():
     assert set(p.ns) == set(harness.LOOPS)
 
 
+def test_rounds_ratios_are_medians_of_paired_rounds():
+    """With ``Plan.rounds`` > 1 each ratio is taken within its round (jaxsmc and the reference
+    timed back to back), and the headline ratio is the median of those, not a ratio of medians."""
+    res = {
+        "jaxsmc": {"8192": {"throughput": 10.0, "compile_s": 1.0, "peak_rss_mb": 1.0}},
+        "references": {"timing": {"numba_float32": {"n": 8192, "throughput": 5.0}}},
+        "rounds": [{"jaxsmc": 6.0, "numba_float32": 4.0}, {"jaxsmc": 12.0, "numba_float32": 4.0}],
+    }
+    r = harness._summarise(res)
+    assert r["ratios_rounds"]["ratios"]["numba_float32"] == [2.0, 1.5, 3.0]
+    assert r["ratios_rounds"]["jaxsmc"] == [10.0, 6.0, 12.0]
+    assert r["ratios"]["numba_float32"] == 2.0  # the ratio of the medians would be 2.5
+    assert "median of 3 paired rounds: 1.5-3" in harness.format_table(
+        {
+            "loops": {"lv": {**r, "description": "d"}},
+            "machine": {"cpu": "c", "cores": 2, "jax": "j", "load_average": [0]},
+        }
+    )
+    one = harness._summarise({k: v for k, v in res.items() if k != "rounds"})
+    assert one["ratios"]["numba_float32"] == 2.0 and one["ratios_rounds"] == {}
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_plan_refuses_bad_rounds(bad):
+    with pytest.raises(ValueError, match=f"rounds must be an integer >= 1, got {bad!r}"):
+        harness.plan(quick=True, rounds=bad)
+
+
+def test_bench_refuses_bad_rounds_before_measuring():
+    """As typed: exit 2, the option and the value named, no benchmark child started."""
+    r = subprocess.run(
+        [sys.executable, "-m", "jaxsmc.cli", "bench", "--rounds", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "argument --rounds" in r.stderr and "got 0" in r.stderr, r.stderr
+    assert "[bench]" not in r.stdout
+
+
 @pytest.mark.slow
 def test_bench_quick_writes_the_promised_json(tmp_path):
     """`jaxsmc bench --quick --json FILE` as a user types it (a subprocess of the command), on the
@@ -123,6 +165,8 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
             "--quick",
             "--loops",
             loops,
+            "--rounds",
+            "2",
             "--json",
             str(out),
         ],
@@ -163,6 +207,14 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
         assert c["max_rel"] <= c["rtol"] == (1e-3 if impl.endswith("float32") else 1e-8), c
     if "numba" in refs:
         assert hsv["ratios"]["numba_float32"] > 0
+    # --rounds 2 reached the run: every timed reference has two paired rounds, the headline ratio
+    # their median (of two: the mean).
+    rr = hsv["ratios_rounds"]
+    assert len(rr["jaxsmc"]) == 2 and rr["jaxsmc"][0] == hsv["throughput"]["jaxsmc"]["8192"]
+    for impl in refs:
+        pair = [j / t for j, t in zip(rr["jaxsmc"], rr[impl], strict=True)]
+        assert rr["ratios"][impl] == pytest.approx(pair, rel=1e-12)
+        assert hsv["ratios"][impl] == pytest.approx(sum(pair) / 2, rel=1e-12)
 
 
 @pytest.mark.slow
@@ -186,3 +238,33 @@ def test_benchmarks_study_smoke(tmp_path):
     assert "## Targets" in (tmp_path / "report.md").read_text()
     for png in ("throughput_lv.png", "memory.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+
+
+@dataclasses.dataclass(frozen=True)
+class _DispersedReference:
+    """A sampler that also scales the reference parameters per sample."""
+
+    sampler: object
+
+    def __call__(self, key, sc):
+        s = self.sampler(key, sc)
+        k = 1.0 + 0.1 * jax.random.uniform(jax.random.fold_in(key, 7))
+        return s.replace(ref_params=jax.tree_util.tree_map(lambda a: a * k, s.ref_params))
+
+
+def test_draw_batch_shares_reference_data_the_sampler_leaves_alone():
+    """The RLV's guidance table comes back as zero-stride views of the one table (not a copy per
+    sample); reference parameters that a sampler disperses keep one row per sample."""
+    sc, sampler = harness.LOOPS["reentry"].build(0.01)
+    b = harness.draw_batch(sc, sampler, 16)
+    for got, want in zip(
+        jax.tree_util.tree_leaves(b.ref_params),
+        jax.tree_util.tree_leaves(sc.ref_params),
+        strict=True,
+    ):
+        assert got.shape == (16,) + np.shape(want) and got.strides[0] == 0
+        assert np.array_equal(got[11], np.asarray(want))
+    assert len(set(np.asarray(b.x0)[:, 0].tolist())) == 16  # the state is still dispersed
+    b = harness.draw_batch(sc, _DispersedReference(sampler), 16)
+    x = np.asarray(b.ref_params.x)
+    assert x.strides[0] != 0 and len({x[i].tobytes() for i in range(16)}) == 16
