@@ -577,7 +577,10 @@ def attitude_affine(x, p: Params, coupling: bool = True):
     x = jnp.asarray(x)
     xdot = _nominal_rates(x, p, coupling)
     _, a = jax.jvp(lambda xx: attitude_rate(xx, p, coupling), (x,), (xdot,))
-    B = kinematics_matrix(x[6], x[7]) @ _inv3(jnp.asarray(p.inertia))
+    # R J⁻¹ as broadcast products, not a matmul: under vmap XLA:CPU gives the (N·3, 3) @ (3, 3)
+    # dot to YNNPACK, a kernel of its own (RLV loop +8 %: docs/performance.md, round 3).
+    rmat, jinv = kinematics_matrix(x[6], x[7]), _inv3(jnp.asarray(p.inertia))
+    B = rmat[:, :1] * jinv[None, 0] + rmat[:, 1:2] * jinv[None, 1] + rmat[:, 2:] * jinv[None, 2]
     return a, B
 
 
