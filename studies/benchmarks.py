@@ -16,6 +16,7 @@ tests. Writes ``results.json``, ``report.md`` and log-log figures.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import statistics
 import sys
@@ -440,11 +441,21 @@ def _flags_sweep(p) -> list[dict]:
     return rows
 
 
+def _rounds(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
+    return v
+
+
 def _extra_args(p):
     p.add_argument("--gpu", action="store_true", help="size jaxsmc for 1e6 samples on a GPU")
     p.add_argument(
         "--rounds",
-        type=int,
+        type=_rounds,
         default=3,
         help="time each loop's comparison at 8192 this many times, alternating, for median "
         "ratios (0 or 1: once)",

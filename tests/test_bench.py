@@ -144,6 +144,24 @@ def test_bench_refuses_bad_rounds_before_measuring():
     assert "[bench]" not in r.stdout
 
 
+def test_benchmarks_study_refuses_negative_rounds(tmp_path):
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "studies" / "benchmarks.py"),
+            "--rounds",
+            "-2",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "argument --rounds: must be an integer >= 0, got -2" in r.stderr
+    assert not any(tmp_path.iterdir())
+
+
 @pytest.mark.slow
 def test_bench_quick_writes_the_promised_json(tmp_path):
     """`jaxsmc bench --quick --json FILE` as a user types it (a subprocess of the command), on the
