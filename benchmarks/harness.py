@@ -981,6 +981,9 @@ def format_table(results: dict) -> str:
     lines = []
     for name, r in results["loops"].items():
         lines.append(f"{name}: {r['description']}")
+        if r.get("ratios_rounds"):
+            k = len(r["ratios_rounds"]["jaxsmc"])
+            lines.append(f"  (throughputs: round 1; ratios: medians of {k} paired rounds)")
         lines.append(
             f"  {'N':>8} {'sample-steps/s':>15} {'compile s':>10} {'peak RSS MB':>12}  (run_batch)"
         )

@@ -116,12 +116,14 @@ def test_rounds_ratios_are_medians_of_paired_rounds():
     assert r["ratios_rounds"]["ratios"]["numba_float32"] == [2.0, 1.5, 3.0]
     assert r["ratios_rounds"]["jaxsmc"] == [10.0, 6.0, 12.0]
     assert r["ratios"]["numba_float32"] == 2.0  # the ratio of the medians would be 2.5
-    assert "median of 3 paired rounds: 1.5-3" in harness.format_table(
+    table = harness.format_table(
         {
             "loops": {"lv": {**r, "description": "d"}},
             "machine": {"cpu": "c", "cores": 2, "jax": "j", "load_average": [0]},
         }
     )
+    assert "median of 3 paired rounds: 1.5-3" in table
+    assert "(throughputs: round 1; ratios: medians of 3 paired rounds)" in table
     one = harness._summarise({k: v for k, v in res.items() if k != "rounds"})
     assert one["ratios"]["numba_float32"] == 2.0 and one["ratios_rounds"] == {}
 
