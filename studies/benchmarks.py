@@ -16,7 +16,6 @@ tests. Writes ``results.json``, ``report.md`` and log-log figures.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import statistics
 import sys
@@ -29,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _common import md_table, parse_args, write_json  # noqa: E402
 
 from benchmarks import harness  # noqa: E402
+from jaxsmc.cli import _nonnegative  # noqa: E402  (the command line's check and message)
 
 IMPL_LABELS = {
     "jaxsmc": "jaxsmc run_batch (the Monte-Carlo path)",
@@ -441,21 +441,11 @@ def _flags_sweep(p) -> list[dict]:
     return rows
 
 
-def _rounds(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
-    return v
-
-
 def _extra_args(p):
     p.add_argument("--gpu", action="store_true", help="size jaxsmc for 1e6 samples on a GPU")
     p.add_argument(
         "--rounds",
-        type=_rounds,
+        type=_nonnegative,
         default=3,
         help="time each loop's comparison at 8192 this many times, alternating, for median "
         "ratios (0 or 1: once)",
