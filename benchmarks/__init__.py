@@ -29,8 +29,6 @@ def check(args) -> list[str]:
         )
     if args.devices is not None and args.devices < 1:
         raise ValueError(f"--devices must be >= 1, got {args.devices}")
-    if args.rounds < 1:
-        raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
     if args.json:
         from jaxsmc.analysis.storage import check_writable
 

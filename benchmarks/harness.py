@@ -207,7 +207,10 @@ def draw_batch(sc, sampler, n: int, seed: int = 0):
     come back as read-only NumPy views with a zero stride on the sample axis instead of one copy
     per sample (1 GB at N = 8 192 in float32); a sampler that disperses them gets its copies."""
     key = jax.random.key(seed)
-    one = lambda i: draw(sc, sampler, key, i)  # noqa: E731
+
+    def one(i):
+        return draw(sc, sampler, key, i)
+
     shape = jax.eval_shape(one, 0)  # the drawn structure (a sampler may change static fields)
     shared = jax.tree_util.tree_map(lambda _: 0, shape.replace(ref_params=None))
     try:  # out_axes None: vmap refuses it when ref_params depend on the sample
