@@ -572,6 +572,10 @@ def _child_env(
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     if task == "jaxsmc":
+        # compile_s is a cold compile: a persistent XLA cache (the test run's, or a user's) would
+        # time a cache load instead.
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)
+        env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
         flags = xla_flags if xla_flags is not None else cpu_xla_flags(devices or 1)
         env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {flags}".strip()
         if x64:

@@ -1,7 +1,31 @@
 import os
+import shutil
 import sys
+import tempfile
 
 # Strict numerics for every test: implicit rank promotion is a bug in this code base.
 os.environ.setdefault("JAX_NUMPY_RANK_PROMOTION", "raise")
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, os.path.dirname(__file__))
+
+
+def pytest_configure(config):
+    """One persistent XLA compilation cache for the whole run, shared by the xdist workers and
+    every subprocess they start (through the environment): the many command-line tests compile
+    the same programs again in fresh processes. It starts empty, so a run still compiles each
+    program once, and a cached executable is the one the compiler would have produced. Locked
+    (max size set, filelock installed) so that concurrent writers never hand a reader half a
+    file. `JAXSMC_TEST_XLA_CACHE=0` turns it off."""
+    if os.environ.get("JAXSMC_TEST_XLA_CACHE", "1") == "0" or hasattr(config, "workerinput"):
+        return  # off, or an xdist worker: it inherited the controller's environment
+    path = tempfile.mkdtemp(prefix="jaxsmc-test-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(8 << 30)
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
+    config._jaxsmc_xla_cache = path
+
+
+def pytest_unconfigure(config):
+    path = getattr(config, "_jaxsmc_xla_cache", None)
+    if path:  # the controller (or a run without xdist), after the workers have ended
+        shutil.rmtree(path, ignore_errors=True)

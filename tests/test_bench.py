@@ -288,3 +288,16 @@ def test_draw_batch_shares_reference_data_the_sampler_leaves_alone():
     b = harness.draw_batch(sc, _DispersedReference(sampler), 16)
     x = np.asarray(b.ref_params.x)
     assert x.strides[0] != 0 and len({x[i].tobytes() for i in range(16)}) == 16
+
+
+def test_jaxsmc_children_compile_cold_whatever_cache_the_caller_has(monkeypatch, tmp_path):
+    """compile_s is a compile, not a load from a persistent XLA cache that the caller's
+    environment (this test run's, or a user's) points at: the jaxsmc child runs with it off."""
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path))
+    env = harness._child_env("jaxsmc", 1)
+    assert "JAX_COMPILATION_CACHE_DIR" not in env
+    code = "import jax; print(jax.config.jax_enable_compilation_cache)"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.split() == ["False"], r.stderr
+    # The references compile nothing of XLA's: their environment is the caller's.
+    assert harness._child_env("references", 1)["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path)
