@@ -450,6 +450,7 @@ def _task_jaxsmc(spec: dict) -> dict:
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "devices": nd,
         "backend": jax.default_backend(),
+        "device_kind": devices[0].device_kind,
         "lower_s": t1 - t0,
         "compile_s": t2 - t0,
         "xla_compile_s": t2 - t1,
