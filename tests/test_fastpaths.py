@@ -1,7 +1,8 @@
 """Fast paths of "Performance II" (docs/performance.md): the reduction-free state checks against
 the reductions they replace, ``run_batch``'s chunked blocks against single blocks (bit for bit),
-and the flexible arm's ``fast_math`` (angle-addition) disturbance, its default, against the direct
-``A sin(ωt + φ)``."""
+the flexible arm's ``fast_math`` (angle-addition) disturbance, its default, against the direct
+``A sin(ωt + φ)``, and the RLV plant's ``fast_math`` (the polynomial ``sincos``) against
+``jnp.sin``/``jnp.cos``."""
 
 from __future__ import annotations
 
@@ -15,8 +16,10 @@ import pytest
 from jaxsmc import scenarios
 from jaxsmc.plants import flexible_arm as arm
 from jaxsmc.plants import launch_vehicle as lv
+from jaxsmc.plants import reentry
 from jaxsmc.sim import batch
 from jaxsmc.sim.batch import run_batch
+from jaxsmc.sim.fastmath import EXACT_RANGE, MAX_ABS_ERROR, sincos
 from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_times
 from jaxsmc.sim.rollout import _all_finite, rollout
@@ -176,3 +179,73 @@ def test_materialize_is_the_identity_under_jit_vmap_and_grad():
     np.testing.assert_array_equal(batched_t["a"], x)
     g = jax.grad(lambda xx: jnp.sum(materialize(xx * xx, t)))(x)
     np.testing.assert_array_equal(g, 2.0 * x)
+
+
+def test_sincos_within_its_stated_error_over_its_range():
+    """Against float64 sin/cos of the same float32 inputs, over |x| <= EXACT_RANGE (random and
+    evenly spaced, dense near 0 where the RLV's angles live); NaN and ±inf give NaN; float64
+    input is jnp.sin/jnp.cos itself; the derivative is the polynomial's (≈ cos, −sin)."""
+    rng = np.random.default_rng(3)
+    x = np.concatenate(
+        [
+            rng.uniform(-EXACT_RANGE, EXACT_RANGE, 1_000_000),
+            np.linspace(-EXACT_RANGE, EXACT_RANGE, 1_000_001),
+            rng.uniform(-4.0, 4.0, 1_000_000),
+        ]
+    ).astype(np.float32)
+    s, c = jax.jit(sincos)(x)
+    x64 = x.astype(np.float64)
+    for got, want in ((s, np.sin(x64)), (c, np.cos(x64))):
+        assert np.max(np.abs(np.asarray(got, np.float64) - want)) <= MAX_ABS_ERROR
+    s, c = sincos(jnp.array([jnp.nan, jnp.inf, -jnp.inf], jnp.float32))
+    assert np.isnan(np.asarray(s)).all() and np.isnan(np.asarray(c)).all()
+    with jax.enable_x64(True):
+        x = jnp.linspace(-3.0, 3.0, 7, dtype=jnp.float64)
+        s, c = sincos(x)
+        assert s.dtype == jnp.float64
+        np.testing.assert_array_equal(s, jnp.sin(x))
+        np.testing.assert_array_equal(c, jnp.cos(x))
+    x = jnp.linspace(-7.0, 7.0, 301, dtype=jnp.float32)
+    ds = jax.vmap(jax.grad(lambda a: sincos(a)[0]))(x)
+    dc = jax.vmap(jax.grad(lambda a: sincos(a)[1]))(x)
+    np.testing.assert_allclose(ds, np.cos(np.asarray(x, np.float64)), atol=2e-6)
+    np.testing.assert_allclose(dc, -np.sin(np.asarray(x, np.float64)), atol=2e-6)
+
+
+def test_rlv_fast_math_close_to_jnp_trig_and_block_invariant():
+    """The RLV plant's polynomial sin/cos (its default) against ``fast_math=False`` (jnp.sin,
+    jnp.cos): the plant's shared trig within the polynomial's bound on states with wide angles;
+    the option reaches the compiled program; through the whole guided, TV-HOSM-controlled loop
+    the same fail steps and metrics within 1e-5 of the batch's largest value (on this loop's
+    angles, |x| < π/2 mostly, the two agree to the bit); sample i alone equals sample i in the
+    batch."""
+    sc = scenarios.get("rlv-case1", t_final=1.0)
+    samp = scenarios.sampler("rlv-case1")
+    assert sc.params.fast_math
+    plain = sc.replace(params=sc.params.replace(fast_math=False))
+    rng = np.random.default_rng(5)
+    x = jnp.asarray(rng.uniform(-7.0, 7.0, size=(4096, 12)), jnp.float32)
+    trig = jax.vmap(reentry._trig, in_axes=(0,) * 7 + (None,))
+    cols = (x[:, 0], x[:, 2], x[:, 4], x[:, 5], x[:, 6], x[:, 7], x[:, 8])
+    fast, slow = trig(*cols, sc.params), trig(*cols, plain.params)
+    for f, g in zip(fast[:2], slow[:2], strict=True):  # sin, cos; the density is shared
+        assert 0.0 < float(jnp.max(jnp.abs(f - g))) <= 2 * MAX_ABS_ERROR
+    # The option reaches the program, the plant's (params) and the controller model's (model)
+    # each: every pair computed by sincos is two jnp.sin/jnp.cos fewer.
+    plant_only = sc.replace(params=plain.params)
+    plain = plain.replace(model=sc.model.replace(fast_math=False))
+    sines = [
+        jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
+    ]
+    assert sines[0] < sines[1] < sines[2], sines
+    idx = np.arange(16)
+    got, _ = run_batch(sc, samp, KEY, idx)
+    ref, _ = run_batch(plain, samp, KEY, idx)
+    assert (np.asarray(got.fail_step) == np.asarray(ref.fail_step)).all()
+    for name, a in ref.metrics.items():
+        a, b = np.asarray(a), np.asarray(got.metrics[name])
+        scale = np.max(np.abs(a), axis=0, keepdims=True) + 1e-30
+        assert np.max(np.abs(a - b) / scale) < 1e-5, name
+    alone, _ = run_batch(sc, samp, KEY, np.array([5]))
+    for name, a in alone.metrics.items():
+        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(got.metrics[name])[5])

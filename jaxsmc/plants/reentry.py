@@ -75,7 +75,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.pytree import check_finite, check_nonnegative, check_positive, pytree_dataclass
+from jaxsmc.pytree import (
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    pytree_dataclass,
+    static_field,
+)
+from jaxsmc.sim.fastmath import sincos
 from jaxsmc.sim.fusion import materialize
 
 __all__ = [
@@ -335,7 +342,11 @@ class Params:
     of the load factor. ``inertia`` J (3, 3) slug ft², the controller's model (eq. 47 printed; see
     the module docstring); ``dI`` ΔJ (3, 3), the truth is J + ΔJ (Table 1: 0.1 J; change both
     with ``with_inertia``). ``dist_amp`` (3,) ft·lbf: ΔD_i(t) = dist_amp_i [1 + sin(πt/125) +
-    sin(πt/250)] (eq. 47; 0 switches it off).
+    sin(πt/250)] (eq. 47; 0 switches it off). ``fast_math`` (static, default True): the sin and
+    cos of the attitude and flight-path angles from one range reduction and two polynomials in
+    float32 (``jaxsmc.sim.fastmath.sincos``, within 2·2⁻²⁴ of the exact values; on this loop's
+    angles the same bits as ``jnp.sin``/``jnp.cos``, which ``fast_math=False`` uses): +7-11 % on
+    the reentry loop (docs/performance.md, "Performance II", round 4). Float64 is unaffected.
     """
 
     mu: float = MU
@@ -358,6 +369,7 @@ class Params:
     inertia: jnp.ndarray = _mat(INERTIA)
     dI: jnp.ndarray = _mat((DI_FRACTION * np.asarray(INERTIA)).tolist())
     dist_amp: jnp.ndarray = _vec(DIST_AMP, DIST_AMP, DIST_AMP)
+    fast_math: bool = static_field(True)
 
     def with_inertia(self, inertia, dI_fraction: float = DI_FRACTION) -> Params:
         """A copy with J = ``inertia`` and ΔJ = ``dI_fraction`` · J."""
@@ -457,20 +469,27 @@ def gravity(h, p: Params):
 
 # -- translational motion, eqs. (1)-(6) ----------------------------------------------------------
 def _trig(h, lat, gam, chi, alpha, beta, sigma, p: Params):
-    """(sin γ, cos γ, sin χ, cos χ, sin φ, cos φ, sin σ, cos σ, sin α, cos α, sin β, cos β, ρ)
-    stacked (13,): the transcendentals ``_translational`` and ``_attitude_rate`` share."""
+    """(sin, cos, ρ): sin and cos (6,) of (γ, χ, φ, σ, α, β) and the density, the
+    transcendentals ``_translational`` and ``_attitude_rate`` share (``_unpack``)."""
     a = jnp.stack([gam, chi, lat, sigma, alpha, beta])
-    sc = jnp.stack([jnp.sin(a), jnp.cos(a)], axis=1).reshape(-1)
-    return jnp.concatenate([sc, density(h, p)[None]])
+    sin, cos = sincos(a) if p.fast_math else (jnp.sin(a), jnp.cos(a))
+    return sin, cos, density(h, p)
+
+
+def _unpack(tr):
+    """``_trig``'s (sin γ, cos γ, sin χ, cos χ, sin φ, cos φ, sin σ, cos σ, sin α, cos α, sin β,
+    cos β)."""
+    sin, cos, _ = tr
+    return tuple(v for i in range(6) for v in (sin[i], cos[i]))
 
 
 def _translational(xt, alpha, p: Params, tr):
     """``translational`` with ``tr = _trig(...)`` already evaluated."""
     h, V = xt[0], xt[3]
-    sg, cg, sc, cc, sp, cp, ss, cs = (tr[i] for i in range(8))
+    sg, cg, sc, cc, sp, cp, ss, cs = _unpack(tr)[:8]
     r = p.RE + h
     g = (p.mu / r) / r
-    qs = 0.5 * tr[12] * V * V * p.S
+    qs = 0.5 * tr[2] * V * V * p.S
     cl, cd = aero_coefficients(alpha, p)
     L, D = qs * cl, qs * cd
     W = p.Omega
@@ -526,7 +545,7 @@ def _attitude_rate(xt, dxt, theta, omega, p: Params, coupling: bool = True, tr=N
     """Θ̇ (3,); ``tr``: ``_trig`` at (xt, θ) when already evaluated."""
     if tr is None:
         tr = _trig(xt[0], xt[2], xt[4], xt[5], theta[0], theta[1], theta[2], p)
-    sg, cg, sc, cc, sp, cp, ss, cs, sa, ca, sb, cb = (tr[i] for i in range(12))
+    sg, cg, sc, cc, sp, cp, ss, cs, sa, ca, sb, cb = _unpack(tr)
     P, Q, Rr = omega[0], omega[1], omega[2]
     tb = sb / cb
     pr = P * ca + Rr * sa
