@@ -35,10 +35,11 @@ calling them. English units (ft, slug, s, lbf), angles in rad; state x = (h, θ 
 - Θ̇n, Θ̈n from Levant's second-order differentiator on the inner reference (λ = 1.1, 1.5, 2,
   L = L_cmd; explicit Euler over the control period with the Livne-Levant Taylor term
   z0 += τ²/2 z2), state (Θn, 0, 0) at the first sample, derivatives read before its update;
-- RK4 at dt = 0.5 ms with M held over the step, the control every step (``kc`` = 1, as the
-  scenario; ``problem`` refuses another rate), the rectangle-rule metrics IAE, ISE, ITAE, ITSE
-  and the peak |e| on the trajectory error e = (h − h*, V − V*, γ − γ*)(t) (the nominal at t),
-  and a sample frozen when it leaves the valid set
+- RK4 at dt = 0.5 ms with M held over the step, its increment added to the state by compensated
+  (Kahan) summation as the jaxsmc plant does (``Plant.compensated``), the control every step
+  (``kc`` = 1, as the scenario; ``problem`` refuses another rate), the rectangle-rule metrics
+  IAE, ISE, ITAE, ITSE and the peak |e| on the trajectory error e = (h − h*, V − V*, γ − γ*)(t)
+  (the nominal at t), and a sample frozen when it leaves the valid set
   (finite, 0 ≤ h ≤ 4e5 ft, V > 0, |γ| < 90°, |φ| < 85°, |α| < 90°, |β| < 60°,
   |p|, |q|, |r| < 20 rad/s).
 
@@ -222,13 +223,16 @@ def _dynamics(t, x, u, p):
     return np.concatenate([dxt, dth, _mv(p["Jti"], rhs)])
 
 
-def _rk4(t, x, u, p, dt):
+def _rk4(t, x, c, u, p, dt):
+    """One RK4 step, its increment added by compensated summation: (x_new, c_new)."""
     h = 0.5 * dt
     k1 = _dynamics(t, x, u, p)
     k2 = _dynamics(t + h, x + h * k1, u, p)
     k3 = _dynamics(t + h, x + h * k2, u, p)
     k4 = _dynamics(t + dt, x + dt * k3, u, p)
-    return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    y = (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4) - c
+    s = x + y
+    return s, (s - x) - y
 
 
 def _table(t, r):
@@ -366,6 +370,7 @@ def _loop_one(prob: ReentryProblem) -> dict:
     F = prob.dtype.type
     dt, dtc = F(prob.dt), F(prob.kc * prob.dt)
     x = prob.x0.copy()
+    c = np.zeros_like(x)
     u = np.zeros(3, prob.dtype)
     cs = None
     acc = {k: np.zeros(3, prob.dtype) for k in METRIC_KEYS}
@@ -376,7 +381,7 @@ def _loop_one(prob: ReentryProblem) -> dict:
         if k % prob.kc == 0:
             u, cs = _cascade(k // prob.kc, x, ref, cs, m, g, prob.kg, t, dtc)
         acc = accumulate(acc, _error(x, ref), t, dt)
-        x_new = _rk4(t, x, u, p, dt)
+        x_new, c = _rk4(t, x, c, u, p, dt)
         if not _ok(x_new):
             fail = k
             break
@@ -395,6 +400,7 @@ def run_vectorized(prob: ReentryProblem) -> dict:
     n, F = prob.n, prob.dtype.type
     dt, dtc = F(prob.dt), F(prob.kc * prob.dt)
     x = prob.x0.copy()
+    c = np.zeros_like(x)
     u = np.zeros((3, n), prob.dtype)
     cs = None
     acc = {k: np.zeros((3, n), prob.dtype) for k in METRIC_KEYS}
@@ -409,10 +415,11 @@ def run_vectorized(prob: ReentryProblem) -> dict:
             cs = cs_new if cs is None else {c: np.where(alive, cs_new[c], cs[c]) for c in cs}
         new = accumulate(acc, _error(x, ref), t, dt)
         acc = {k2: np.where(alive, new[k2], acc[k2]) for k2 in acc}
-        x_new = _rk4(t, x, u, p, dt)
+        x_new, c_new = _rk4(t, x, c, u, p, dt)
         ok = _ok(x_new)
         fail = np.where(alive & ~ok, k, fail)
         x = np.where(alive & ok, x_new, x)
+        c = np.where(alive & ok, c_new, c)
     return {**{k: v.T for k, v in acc.items()}, "fail_step": fail}
 
 
@@ -456,6 +463,14 @@ def _numba_kernel(dtype: str = "float64", n_table: int = 1546):
     F = np.dtype(dtype).type  # every literal typed: a Python float would promote float32 to 64
     njit = functools.partial(nb.njit, fastmath=fm, cache=False, error_model="numpy")
     (P, _), (S, _), _, _ = _layout(n_table)
+
+    @nb.njit(fastmath=False, cache=False)
+    def kahan(x, c, d):
+        # Compensated x + d: no fast-math here, whose reassociation would fold it to x + d.
+        y = d - c
+        s = x + y
+        return s, (s - x) - y
+
     MU, RE, OM, AR, MS, RHO, KA = (P[k] for k in ("mu", "RE", "Omega", "S", "m", "rho0", "k"))
     CL0, CLA, CD0, CDA, CDA2 = (P[k] for k in ("CL0", "CLa", "CD0", "CDa", "CDa2"))
     JT, JTI, DA, X0 = P["Jt"], P["Jti"], P["dist_amp"], P["x0"]
@@ -648,7 +663,7 @@ def _numba_kernel(dtype: str = "float64", n_table: int = 1546):
     @njit
     def sample(Pv, sh, n_steps, dt, kc, kg, res, fail):
         x = Pv[X0 : X0 + 12].copy()
-        xs, xn = np.empty(12, F), np.empty(12, F)
+        xs, xn, c, cn = np.empty(12, F), np.empty(12, F), np.zeros(12, F), np.empty(12, F)
         k1, k2, k3, k4 = np.empty(12, F), np.empty(12, F), np.empty(12, F), np.empty(12, F)
         ref = np.empty(20, F)
         cmd, prev, held, new = np.empty(3, F), np.empty(3, F), np.empty(3, F), np.empty(3, F)
@@ -702,12 +717,14 @@ def _numba_kernel(dtype: str = "float64", n_table: int = 1546):
                 xs[i] = x[i] + dt * k3[i]
             deriv(t + dt, xs, u, Pv, k4)
             for i in range(12):
-                xn[i] = x[i] + (dt / six) * (k1[i] + two * (k2[i] + k3[i]) + k4[i])
+                xn[i], cn[i] = kahan(
+                    x[i], c[i], (dt / six) * (k1[i] + two * (k2[i] + k3[i]) + k4[i])
+                )
             if not ok_state(xn):
                 fail[0] = k
                 return
             for i in range(12):
-                x[i] = xn[i]
+                x[i], c[i] = xn[i], cn[i]
 
     @nb.njit(parallel=True, fastmath=fm, cache=False)
     def run(per, sh, n_steps, dt, kc, kg, res, fail):

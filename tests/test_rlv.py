@@ -1,6 +1,7 @@
 """Paper C's closed loop: the TV-LQR guidance brings a dispersed reentry to TAEM, the signal metrics
 agree with their pure forms, and the rlv scenarios are well formed."""
 
+import dataclasses
 import math
 
 import jax
@@ -128,3 +129,30 @@ def test_guidance_period_is_in_seconds_at_any_control_period():
     assert rs._guidance_periods(None, 1e-3) == 100
     with pytest.raises(ValueError, match="control_dt = 0.0003 s"):
         rs._guidance_periods(None, 3e-4)
+
+
+def test_float32_closed_loop_follows_float64_thanks_to_compensated_summation():
+    """At entry V ≈ 2.4e4 ft/s changes by ~3e-4 ft/s per 0.5 ms step, under half its float32 ulp
+    (1e-3): plain x + Δx leaves V frozen, 4 ft/s off float64 after 10 s. With the plant's
+    compensated summation (``Plant.compensated``, the RLV's default) the float32 closed loop
+    stays within 0.05 ft and 0.01 ft/s of float64, and its metrics within 2e-3."""
+    with jax.enable_x64(True):
+        sc = js.scenarios.get("rlv-case2", t_final=10.0)
+        assert sc.plant.compensated
+        plain = sc.replace(plant=dataclasses.replace(sc.plant, compensated=False))
+        ref = js.simulate(sc.astype(jnp.float64), log_every=2000)
+        got = {
+            name: js.simulate(s.astype(jnp.float32), log_every=2000)
+            for name, s in (("compensated", sc), ("plain", plain))
+        }
+    x64 = np.asarray(ref.x)
+    dev = {n: np.abs(np.asarray(r.x, np.float64) - x64).max(axis=0) for n, r in got.items()}
+    assert dev["compensated"][0] < 0.05 and dev["compensated"][3] < 0.01, dev["compensated"]
+    assert dev["plain"][3] > 1.0, dev["plain"]  # the defect this guards against
+    # The trajectory-error and path metrics within 2e-3 relative (without compensation the IAE
+    # of h was off by 27 % on a dispersed sample at 10 s); the moments' effort is left out: the TV-HOSM's boundary layer
+    # amplifies last-bit state differences in M (1 % in ∫|M|, float32 against float64).
+    for k in ("iae", "ise", "itae", "itse", "peak", "terminal", "peak_outer.dynamic_pressure"):
+        v = np.asarray(ref.metrics[k], np.float64)
+        err = np.abs(np.asarray(got["compensated"].metrics[k], np.float64) - v)
+        assert np.all(err <= 2e-3 * np.abs(v)), (k, err / np.abs(v))

@@ -89,3 +89,28 @@ def test_sensor_noise_is_reproducible_and_per_sample():
     assert len({float(v) for v in res.metrics["iae"][:, 0]}) == 4
     with pytest.raises(ValueError, match="sensor_noise must be >= 0"):
         js.simulate(toy.scenario(sensor_noise=jnp.array([-0.1, 0.0])))
+
+
+def test_compensated_add_recovers_increments_below_half_an_ulp_on_any_tree():
+    from jaxsmc.sim.integrators import compensated_add, rk4, rk4_increment
+
+    x = {"a": jnp.float32(24061.0), "b": (jnp.ones(2, jnp.float32), jnp.float32(0.0))}
+    d = {"a": jnp.float32(-3e-4), "b": (jnp.full(2, 1e-9, jnp.float32), jnp.float32(0.25))}
+
+    def body(carry, _):
+        return compensated_add(*carry, d), None
+
+    c0 = jax.tree_util.tree_map(jnp.zeros_like, x)
+    (xk, _), _ = jax.jit(lambda c: jax.lax.scan(body, c, length=20000))((x, c0))
+    plain = jax.jit(
+        lambda v: jax.lax.scan(lambda y, _: (y + jnp.float32(-3e-4), None), v, length=20000)
+    )
+    assert float(plain(x["a"])[0]) == 24061.0  # plain summation loses every increment
+    np.testing.assert_allclose(float(xk["a"]), 24061.0 - 20000 * 3e-4, rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(xk["b"][0]), 1.0 + 20000 * 1e-9, rtol=1e-7)
+    assert float(xk["b"][1]) == 5000.0
+    # rk4 is x + rk4_increment, bit for bit.
+    f = lambda t, y, u, p: -p * y + u  # noqa: E731
+    y = jnp.linspace(-1.0, 1.0, 5, dtype=jnp.float32)
+    step = rk4(f, 0.1, y, 0.3, 2.0, 0.01)
+    np.testing.assert_array_equal(step, y + rk4_increment(f, 0.1, y, 0.3, 2.0, 0.01))

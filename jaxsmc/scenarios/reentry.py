@@ -97,6 +97,9 @@ PLANT = Plant(
     command=_command,
     error_names=ERROR_NAMES,
     state_names=rv.STATE_NAMES,
+    # h ≈ 2.6e5 ft and V ≈ 2.4e4 ft/s change by less than half a float32 ulp per 0.5 ms step at
+    # entry: without compensation V stays frozen (docs/assumptions.md).
+    compensated=True,
 )
 
 

@@ -12,7 +12,16 @@ from __future__ import annotations
 
 import jax
 
-__all__ = ["rk4", "euler", "INTEGRATOR_FNS", "stage_times"]
+__all__ = [
+    "rk4",
+    "euler",
+    "rk4_increment",
+    "euler_increment",
+    "compensated_add",
+    "INTEGRATOR_FNS",
+    "INCREMENT_FNS",
+    "stage_times",
+]
 
 _map = jax.tree_util.tree_map
 
@@ -23,22 +32,49 @@ def _call(f, forcing, i):
     return lambda t, x, u, p: f(t, x, u, p, forcing[i])
 
 
-def euler(f, t, x, u, p, dt, forcing=None):
-    """Explicit (forward) Euler; u is constant over [t, t + dt]."""
-    return _map(lambda xi, fi: xi + dt * fi, x, _call(f, forcing, 0)(t, x, u, p))
+def euler_increment(f, t, x, u, p, dt, forcing=None):
+    """Explicit (forward) Euler's Δx over [t, t + dt]; u is constant over the step."""
+    return _map(lambda fi: dt * fi, _call(f, forcing, 0)(t, x, u, p))
 
 
-def rk4(f, t, x, u, p, dt, forcing=None):
-    """Classical fourth-order Runge-Kutta; u is constant over [t, t + dt]."""
+def rk4_increment(f, t, x, u, p, dt, forcing=None):
+    """Classical fourth-order Runge-Kutta's Δx over [t, t + dt]; u is constant over the step."""
     h = 0.5 * dt
     k1 = _call(f, forcing, 0)(t, x, u, p)
     k2 = _call(f, forcing, 1)(t + h, _map(lambda xi, ki: xi + h * ki, x, k1), u, p)
     k3 = _call(f, forcing, 1)(t + h, _map(lambda xi, ki: xi + h * ki, x, k2), u, p)
     k4 = _call(f, forcing, 2)(t + dt, _map(lambda xi, ki: xi + dt * ki, x, k3), u, p)
-    return _map(lambda xi, a, b, c, d: xi + (dt / 6.0) * (a + 2.0 * (b + c) + d), x, k1, k2, k3, k4)
+    return _map(lambda a, b, c, d: (dt / 6.0) * (a + 2.0 * (b + c) + d), k1, k2, k3, k4)
+
+
+def euler(f, t, x, u, p, dt, forcing=None):
+    """Explicit (forward) Euler; u is constant over [t, t + dt]."""
+    return _map(lambda xi, di: xi + di, x, euler_increment(f, t, x, u, p, dt, forcing))
+
+
+def rk4(f, t, x, u, p, dt, forcing=None):
+    """Classical fourth-order Runge-Kutta; u is constant over [t, t + dt]."""
+    return _map(lambda xi, di: xi + di, x, rk4_increment(f, t, x, u, p, dt, forcing))
+
+
+def compensated_add(x, c, dx):
+    """``x + dx`` with Kahan's compensated summation: ``c`` is the rounding error the previous
+    additions left out (start at zeros); returns (x + dx, the new c). An increment below half an
+    ulp of x (float32: the RLV's V ≈ 2.4e4 ft/s changes by ~3e-4 ft/s per 0.5 ms step, half an
+    ulp is 1e-3) is lost by ``x + dx``, every step; here it accumulates in c until it counts."""
+
+    leaves, tree = jax.tree_util.tree_flatten(x)
+    new, comp = [], []
+    for xi, ci, di in zip(leaves, tree.flatten_up_to(c), tree.flatten_up_to(dx), strict=True):
+        y = di - ci
+        s = xi + y
+        new.append(s)
+        comp.append((s - xi) - y)
+    return tree.unflatten(new), tree.unflatten(comp)
 
 
 INTEGRATOR_FNS = {"rk4": rk4, "euler": euler}
+INCREMENT_FNS = {"rk4": rk4_increment, "euler": euler_increment}
 
 
 def stage_times(integrator: str, t, dt) -> tuple:

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.metrics import streaming
-from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_times
+from jaxsmc.sim.integrators import INCREMENT_FNS, INTEGRATOR_FNS, compensated_add, stage_times
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Clock
 
@@ -157,6 +157,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     """
     plant, ctrl = sc.plant, sc.controller
     step_fn = INTEGRATOR_FNS[sc.integrator]
+    increment_fn = INCREMENT_FNS[sc.integrator]
     dt, kc = sc.dt, sc.steps_per_control
     n_steps = sc.n_steps
     n_ctrl, rem = divmod(n_steps, kc)
@@ -204,7 +205,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     acc0 = acc_fns.init(e_probe.shape[-1], jnp.shape(u_probe)[-1], dtype)
 
     def integration_step(carry, cstates, log, held):
-        k, x, u, acc, fail, ref, forc = carry
+        k, x, u, acc, fail, ref, forc, comp = carry
         t = time(k)
         e = plant.error(x, ref, p)
         r = _command(plant, x, ref, p, e)
@@ -213,7 +214,11 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
             acc_new = acc_fns.update(acc, k, t, e, r, u, dt, signals=sig)
         else:
             acc_new = acc_fns.update(acc, k, t, e, r, u, dt)
-        x_new = step_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
+        if comp is None:
+            x_new = step_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
+        else:  # Plant.compensated: x + Δx by compensated summation
+            dx = increment_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
+            x_new, comp_new = compensated_add(x, comp, dx)
         if plant.project is not None:
             x_new = plant.project(x_new, p)
         alive = fail < 0
@@ -221,14 +226,17 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         fail = jnp.where(alive & ~ok, k, fail)
         rec = _record(sc, cstates, t, x, u, ref, e, r, held) if log else None
         x = _tree_where(alive & ok, x_new, x)
+        if comp is not None:
+            comp = _tree_where(alive & ok, comp_new, comp)
         acc = _tree_where(alive, acc_new, acc)
         # The next step's reference and forcing, carried: XLA:CPU then reads them from a buffer
         # instead of re-evaluating them (sin ωt, ...) inside every kernel that uses them, once
         # per output element (docs/performance.md, "Performance II").
-        return (k + 1, x, u, acc, fail, sc.reference(time(k + 1), x, rp), forcing(k + 1)), rec
+        ref, forc = sc.reference(time(k + 1), x, rp), forcing(k + 1)
+        return (k + 1, x, u, acc, fail, ref, forc, comp), rec
 
     def control_period(carry, log=False):
-        k, x, cstate, astate, u, acc, fail, ref, forc = carry
+        k, x, cstate, astate, u, acc, fail, ref, forc, comp = carry
         t = time(k)
         y = measure(k, x)
         u_cmd, cstate_new = ctrl.call_step(gains, model, cstate, t, y, ref, kc * dt, clock(k))
@@ -241,12 +249,12 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         held = (jnp.where(alive, u_cmd, jnp.zeros_like(u_cmd)), astate)
         # The surface sees the state before this sample's step, the signals the state after it.
         cstates = (log_cstate, cstate)
-        (k, x, u, acc, fail, ref, forc), recs = jax.lax.scan(
+        (k, x, u, acc, fail, ref, forc, comp), recs = jax.lax.scan(
             lambda c, _: integration_step(c, cstates, log, held),
-            (k, x, u, acc, fail, ref, forc),
+            (k, x, u, acc, fail, ref, forc, comp),
             length=kc,
         )
-        return (k, x, cstate, astate, u, acc, fail, ref, forc), recs
+        return (k, x, cstate, astate, u, acc, fail, ref, forc, comp), recs
 
     def flat_periods(c, m):
         return jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c, length=m)[0]
@@ -274,6 +282,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         jnp.full((), -1, jnp.int32),
         ref0,
         forcing(k0),
+        # Plant.compensated: the rounding error that x + Δx left out, added back next step.
+        jax.tree_util.tree_map(jnp.zeros_like, x0) if plant.compensated else None,
     )
 
     log = None
@@ -295,7 +305,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
 
         carry, recs = jax.lax.scan(log_block, carry0, length=n_steps // block)
         recs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
-        k, x, cstate, astate, u, _, _, _, _ = carry
+        k, x, cstate, astate, u, _, _, _, _, _ = carry
         t_end = time(k)
         ref = sc.reference(t_end, x, rp)
         e = plant.error(x, ref, p)
@@ -303,7 +313,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         r = _command(plant, x, ref, p, e)
         last = _record(sc, (cstate, cstate), t_end, x, u, ref, e, r, held)
         log = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), recs, last)
-    k, x, cstate, _, u, acc, fail, _, _ = carry
+    k, x, cstate, _, u, acc, fail, _, _, _ = carry
     return RolloutResult(acc_fns.finalize(acc, n_steps, dt), x, fail, log)
 
 

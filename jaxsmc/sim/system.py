@@ -55,6 +55,12 @@ class Plant:
       ``forcing(t, p)`` itself when called with four arguments). On XLA:CPU this stops the
       time-only terms (sin ωt, ...) from being re-evaluated inside every kernel that reads them
       (docs/performance.md, "Performance II").
+    - ``compensated`` (default False): add each step's increment to the state by compensated
+      (Kahan) summation, carrying the rounding error of x + Δx into the next step. For states
+      much larger than their change per step: in float32 the RLV's V ≈ 2.4e4 ft/s changes by
+      ~3e-4 ft/s per 0.5 ms step at entry, under half its ulp (1e-3), so plain summation leaves
+      V frozen (+10 ft/s against float64 after 20 s). Costs one state-sized carry and three
+      additions per state per step; a ``project`` acts on the sum, the carried error unchanged.
     - ``error_names``: labels of the components of ``e`` (for reports).
 
     The state ``x`` may be any pytree of arrays (a 1-D vector is the common case); ``dynamics``
@@ -74,6 +80,7 @@ class Plant:
     state_names: tuple[str, ...] = ()
     project: Callable[..., Any] | None = None
     forcing: Callable[..., Any] | None = None
+    compensated: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
