@@ -57,27 +57,34 @@ def test_chunked_blocks_bit_identical_to_single_blocks():
         np.testing.assert_array_equal(np.asarray(big_in[name])[sub], np.asarray(small_in[name]))
 
 
+def _fast_close_to_plain_and_block_invariant(fast, plain, samp, n, rtol, alone):
+    """``fast`` and ``plain`` run on the same n samples: the same fail steps, every metric within
+    ``rtol`` of the batch's largest value; sample ``alone`` run by itself gives the bits it has
+    in the batch."""
+    idx = np.arange(n)
+    got, _ = run_batch(fast, samp, KEY, idx)
+    ref, _ = run_batch(plain, samp, KEY, idx)
+    assert (np.asarray(got.fail_step) == np.asarray(ref.fail_step)).all()
+    for name, a in ref.metrics.items():
+        a, b = np.asarray(a), np.asarray(got.metrics[name])
+        scale = np.max(np.abs(a), axis=0, keepdims=True) + 1e-30
+        assert np.max(np.abs(a - b) / scale) < rtol, name
+    one, _ = run_batch(fast, samp, KEY, np.array([alone]))
+    for name, a in one.metrics.items():
+        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(got.metrics[name])[alone])
+
+
 def test_arm_fast_math_close_to_default_and_block_invariant():
     sc, samp = _arm(t_final=0.05, fast=False)
     scf, _ = _arm(t_final=0.05)
-    idx = np.arange(32)
-    ref, _ = run_batch(sc, samp, KEY, idx)
-    got, _ = run_batch(scf, samp, KEY, idx)
     # The disturbance itself: a few ulp (angle addition instead of sin(ωt + φ)).
     p = scf.params.replace(dist_amp=jnp.ones(2), dist_phase=jnp.array([0.3, 5.9]))
     t = jnp.linspace(0.0, 80.0, 20001)
     d_fast = jax.vmap(lambda tt: arm.disturbance(tt, p))(t)
     d_ref = jax.vmap(lambda tt: arm.disturbance(tt, p.replace(fast_math=False)))(t)
     assert float(jnp.max(jnp.abs(d_fast - d_ref))) < 3e-5  # |ωt| <= 754 rad: ulp(754) ~ 6e-5
-    assert (np.asarray(got.fail_step) == np.asarray(ref.fail_step)).all()
-    for name, a in ref.metrics.items():
-        a, b = np.asarray(a), np.asarray(got.metrics[name])
-        scale = np.max(np.abs(a), axis=0, keepdims=True) + 1e-30
-        # The chattering loop amplifies last-bit differences (docs/performance.md, Performance II).
-        assert np.max(np.abs(a - b) / scale) < 1e-3, name
-    alone, _ = run_batch(scf, samp, KEY, np.array([9]))
-    for name, a in alone.metrics.items():
-        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(got.metrics[name])[9])
+    # The chattering loop amplifies last-bit differences (docs/performance.md, Performance II).
+    _fast_close_to_plain_and_block_invariant(scf, sc, samp, 32, 1e-3, alone=9)
 
 
 def _random_states(n, dim, seed):
@@ -238,14 +245,4 @@ def test_rlv_fast_math_close_to_jnp_trig_and_block_invariant():
         jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
     ]
     assert sines[0] < sines[1] < sines[2], sines
-    idx = np.arange(16)
-    got, _ = run_batch(sc, samp, KEY, idx)
-    ref, _ = run_batch(plain, samp, KEY, idx)
-    assert (np.asarray(got.fail_step) == np.asarray(ref.fail_step)).all()
-    for name, a in ref.metrics.items():
-        a, b = np.asarray(a), np.asarray(got.metrics[name])
-        scale = np.max(np.abs(a), axis=0, keepdims=True) + 1e-30
-        assert np.max(np.abs(a - b) / scale) < 1e-5, name
-    alone, _ = run_batch(sc, samp, KEY, np.array([5]))
-    for name, a in alone.metrics.items():
-        np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(got.metrics[name])[5])
+    _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-5, alone=5)
