@@ -150,8 +150,8 @@ def test_float32_closed_loop_follows_float64_thanks_to_compensated_summation():
     assert dev["compensated"][0] < 0.05 and dev["compensated"][3] < 0.01, dev["compensated"]
     assert dev["plain"][3] > 1.0, dev["plain"]  # the defect this guards against
     # The trajectory-error and path metrics within 2e-3 relative (without compensation the IAE
-    # of h was off by 27 % on a dispersed sample at 10 s); the moments' effort is left out: the TV-HOSM's boundary layer
-    # amplifies last-bit state differences in M (1 % in ∫|M|, float32 against float64).
+    # of h was off by 27 % on a dispersed sample at 10 s). The moments' effort is left out: the
+    # TV-HOSM's boundary layer amplifies last-bit state differences in M (1 % in ∫|M|).
     for k in ("iae", "ise", "itae", "itse", "peak", "terminal", "peak_outer.dynamic_pressure"):
         v = np.asarray(ref.metrics[k], np.float64)
         err = np.abs(np.asarray(got["compensated"].metrics[k], np.float64) - v)
