@@ -146,20 +146,14 @@ def test_bench_refuses_bad_rounds_before_measuring():
     assert "[bench]" not in r.stdout
 
 
+def _study(script, out, *extra, timeout=900):
+    """``python studies/<script> --out OUT ...`` as a user types it."""
+    cmd = [sys.executable, str(ROOT / "studies" / script), "--out", str(out), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
 def test_benchmarks_study_refuses_negative_rounds(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "studies" / "benchmarks.py"),
-            "--rounds",
-            "-2",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = _study("benchmarks.py", tmp_path, "--rounds", "-2", timeout=120)
     assert r.returncode == 2 and "argument --rounds: must be an integer >= 0, got -2" in r.stderr
     assert not any(tmp_path.iterdir())
 
@@ -239,18 +233,7 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
 
 @pytest.mark.slow
 def test_benchmarks_study_smoke(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "studies" / "benchmarks.py"),
-            "--smoke",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    r = _study("benchmarks.py", tmp_path, "--smoke")
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
     assert res["loops"]["lv"]["references"]["check"]["numpy_loop"]["ok"]
@@ -304,9 +287,7 @@ def test_jaxsmc_children_compile_cold_whatever_cache_the_caller_has(monkeypatch,
 
 
 def _gpu_study(out, *extra):
-    script = ROOT / "studies" / "gpu_throughput.py"
-    cmd = [sys.executable, str(script), "--out", str(out), *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return _study("gpu_throughput.py", out, *extra, timeout=600)
 
 
 def test_gpu_throughput_study_runs_as_typed_and_keeps_to_its_budget(tmp_path):

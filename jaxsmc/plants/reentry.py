@@ -345,8 +345,9 @@ class Params:
     sin(πt/250)] (eq. 47; 0 switches it off). ``fast_math`` (static, default True): the sin and
     cos of the attitude and flight-path angles from one range reduction and two polynomials in
     float32 (``jaxsmc.sim.fastmath.sincos``, within 2·2⁻²⁴ of the exact values; on this loop's
-    angles the same bits as ``jnp.sin``/``jnp.cos``, which ``fast_math=False`` uses): +7-11 % on
-    the reentry loop (docs/performance.md, "Performance II", round 4). Float64 is unaffected.
+    angles mostly the same bits as ``jnp.sin``/``jnp.cos``, which ``fast_math=False`` uses):
+    +24 % on the reentry loop against ``False`` (docs/performance.md, "Performance II", round
+    4). Float64 is unaffected.
     """
 
     mu: float = MU

@@ -62,7 +62,6 @@ def compensated_add(x, c, dx):
     additions left out (start at zeros); returns (x + dx, the new c). An increment below half an
     ulp of x (float32: the RLV's V ≈ 2.4e4 ft/s changes by ~3e-4 ft/s per 0.5 ms step, half an
     ulp is 1e-3) is lost by ``x + dx``, every step; here it accumulates in c until it counts."""
-
     leaves, tree = jax.tree_util.tree_flatten(x)
     new, comp = [], []
     for xi, ci, di in zip(leaves, tree.flatten_up_to(c), tree.flatten_up_to(dx), strict=True):
