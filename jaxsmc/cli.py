@@ -336,7 +336,7 @@ def cmd_montecarlo(args) -> int:
     import jaxsmc as js
     from jaxsmc.analysis.montecarlo import check_run_size, prepare
     from jaxsmc.analysis.storage import check_writable, folder_lock, write_atomic
-    from jaxsmc.reporting.report import write_report
+    from jaxsmc.reporting.report import envelope_lanes, write_report
     from jaxsmc.sim.keys import check_seed
 
     # -- every argument is checked before the first rollout ----------------------------------
@@ -370,6 +370,14 @@ def cmd_montecarlo(args) -> int:
     for what, v in (("--sensitivity", args.sensitivity), ("--worst-case", args.worst_case)):
         if v and not args.out:
             raise ValueError(f"{what} adds a section to the report: give --out DIR too")
+    if args.envelope is not None and not args.out:
+        raise ValueError("--envelope sets the report's envelope figure: give --out DIR too")
+    if args.envelope is not None and args.envelope > args.samples:
+        raise ValueError(
+            f"--envelope {args.envelope} is more than the study's --samples {args.samples}: "
+            "the envelopes show samples of the study"
+        )
+    n_envelope = min(64, args.samples) if args.envelope is None else args.envelope
     too_big = []
     if est["sample_steps"] > LIMIT_SAMPLE_STEPS:
         too_big.append(f"{est['sample_steps']:.3g} sample-steps (limit {LIMIT_SAMPLE_STEPS:.0e})")
@@ -390,10 +398,19 @@ def cmd_montecarlo(args) -> int:
             if not (out / STUDY).exists():
                 write_atomic(out / STUDY, json.dumps(record, indent=2))
         if not args.quiet:
+            again = ""
+            if out is not None and n_envelope:
+                lanes = envelope_lanes(n_envelope)
+                again = (
+                    f"; then the report's envelopes run {n_envelope} samples again "
+                    f"({lanes} lanes × {len(runs)}, {lanes * sum(sc.n_steps for sc in runs):.3g} "
+                    "sample-steps; --envelope 0 skips them)"
+                )
             print(
                 f"plan: {args.samples} samples × {len(runs)} controller(s), "
                 f"{est['sample_steps']:.3g} sample-steps"
-                + (f", ~{_human(est['disk'])} on disk" if out else ""),
+                + (f", ~{_human(est['disk'])} on disk" if out else "")
+                + again,
                 file=sys.stderr,
             )
         for w in warnings:
@@ -439,8 +456,10 @@ def cmd_montecarlo(args) -> int:
                 scenario=runs[0],
                 scenarios={sc.controller.name: sc for sc in runs},  # each with the user's --set
                 sampler=sampler,
+                n_envelope=n_envelope,
                 sensitivity=sens,
                 worst=worst,
+                progress=not args.quiet,
             )
             print(f"report: {report}")
     return 0
@@ -800,6 +819,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="STARTS",
         help="add a worst-case search to the report: projected gradient ascent from STARTS "
         "Monte-Carlo samples against a random search of the same cost (default 0: none)",
+    )
+    sp.add_argument(
+        "--envelope",
+        type=_nonnegative,
+        metavar="N",
+        help="the report's error-envelope figure runs the first N samples again with logging, "
+        "in whole blocks: 64 samples cost as long as 256 per device (default min(64, --samples); "
+        "0: no envelope figure, no re-run)",
     )
     sp.add_argument(
         "--out",

@@ -102,6 +102,31 @@ def test_montecarlo_report_and_resume(tmp_path):
     assert a["fail_step"].shape == (6,)
 
 
+def test_montecarlo_envelope_option_reaches_the_report(tmp_path):
+    """--envelope N: the plan line and stderr say what the report runs again, the figure is drawn
+    from N samples; --envelope 0 draws none and runs nothing again."""
+    base = ["montecarlo", "flexarm-regulation", "--samples", "3", "--set", "t_final=0.2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "jaxsmc.cli",
+        *base,
+        "--envelope",
+        "2",
+        "--out",
+        str(tmp_path / "a"),
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "then the report's envelopes run 2 samples again" in r.stderr
+    assert "report: error envelopes of asosmc: running samples 0-1 again with logging" in r.stderr
+    assert "## Error envelopes" in (tmp_path / "a" / "report.md").read_text()
+    assert (tmp_path / "a" / "error_envelopes.png").exists()
+    _cli(*base, "--envelope", "0", "--out", str(tmp_path / "b"), "--quiet")
+    assert "Error envelopes" not in (tmp_path / "b" / "report.md").read_text()
+    assert not (tmp_path / "b" / "error_envelopes.png").exists()
+
+
 def test_import_makes_a_users_scenarios_visible(tmp_path):
     """`jaxsmc --import MODULE ...`: a scenario registered in the user's own module (found in the
     folder the command is typed in) runs like a built-in one; an unknown module is one line, 2."""

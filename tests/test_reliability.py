@@ -232,12 +232,50 @@ def test_default_log_interval_fits_any_horizon():
         (["--metric", "iea"], "unknown metric 'iea'"),
         (["--sensitivity", "-3"], "--sensitivity"),
         (["--worst-case", "4"], "give --out"),
+        (["--envelope", "1"], "give --out"),
+        (["--envelope", "-1"], "--envelope"),
         (["--chunk-size", "0"], "--chunk-size"),
         (["--out", "/proc/jaxsmc-out"], "cannot write"),
     ],
 )
 def test_montecarlo_arguments_checked_before_any_rollout(tmp_path, extra, match):
     _refused("montecarlo", ARM, "--samples", "2", *SHORT, *extra, match=match)
+
+
+def test_envelope_over_the_study_refused_before_any_rollout(tmp_path):
+    out = str(tmp_path / "x")
+    _refused(
+        "montecarlo", ARM, "--samples", "2", *SHORT, "--envelope", "3", "--out", out,
+        match="--envelope 3 is more than the study's --samples 2",
+    )  # fmt: skip
+    assert not (tmp_path / "x").exists()
+
+
+def test_report_envelopes_show_only_samples_of_the_study(tmp_path, monkeypatch):
+    """n_envelope is clipped to the study's n (the figure said "the first 64" and ran samples
+    the study never had); a negative or non-integer one is refused before anything is written."""
+    import jaxsmc.reporting.report as report
+
+    sc, samp = _arm(), js.scenarios.sampler(ARM)
+    mc = js.monte_carlo(sc, n=3, seed=0, progress=False)
+    asked = []
+    real = report.envelopes
+    monkeypatch.setattr(
+        report, "envelopes", lambda *a, **k: asked.append(a[3]) or real(*a, **k)
+    )  # fmt: skip
+    report.write_report(mc, tmp_path / "r", scenario=sc, sampler=samp)
+    assert asked == [3]
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="n_envelope"):
+            report.write_report(
+                mc, tmp_path / f"bad{bad}", scenario=sc, sampler=samp, n_envelope=bad
+            )
+        assert not (tmp_path / f"bad{bad}").exists()
+    devices = jax.local_devices()
+    assert (
+        report.envelope_lanes(1) == report.envelope_lanes(256 * len(devices)) == 256 * len(devices)
+    )
+    assert report.envelope_lanes(0) == 0
 
 
 def test_huge_runs_refused_without_force(tmp_path):

@@ -15,7 +15,14 @@ from jaxsmc.analysis.montecarlo import MonteCarloResult
 from jaxsmc.metrics import ERROR_KEYS
 from jaxsmc.reporting.stats import spearman
 
-__all__ = ["write_report", "sample_table", "input_table", "envelopes", "write_table"]
+__all__ = [
+    "write_report",
+    "sample_table",
+    "input_table",
+    "envelopes",
+    "envelope_lanes",
+    "write_table",
+]
 
 
 def _columns(n: int, source: dict, prefix: str, labels=None) -> dict:
@@ -105,25 +112,33 @@ def write_report(
     sensitivity=None,
     worst=None,
     scenarios: dict | None = None,
+    progress: bool = False,
 ) -> Path:
     """Write the report folder for one or several MonteCarloResults (one per controller, same
     samples): summary.json, samples_<controller>.(parquet|csv), inputs.(parquet|csv), figures and
     report.md. With ``scenario`` (or ``scenarios``, {controller: the Scenario it ran, gains
-    included}) and ``sampler`` it adds error envelopes; ``sensitivity`` (a SensitivityResult) and
-    ``worst`` (a WorstCaseResult) add their sections."""
+    included}) and ``sampler`` it adds error envelopes of the first min(``n_envelope``, n)
+    samples, which it runs again with logging (``n_envelope=0``: no envelopes, no re-run; the
+    re-run costs whole blocks, ``envelope_lanes``); ``progress`` says so on stderr while it runs.
+    ``sensitivity`` (a SensitivityResult) and ``worst`` (a WorstCaseResult) add their sections."""
     results = [results] if isinstance(results, MonteCarloResult) else list(results)
+    if isinstance(n_envelope, bool) or not isinstance(n_envelope, (int, np.integer)):
+        raise ValueError(f"n_envelope must be an integer >= 0, got {n_envelope!r}")
+    if n_envelope < 0:
+        raise ValueError(f"n_envelope must be an integer >= 0, got {n_envelope}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {mc.controller: mc.summary() for mc in results}
     (out / "summary.json").write_text(json.dumps(summaries, indent=2))
     files = _write_tables(results, out)
     figs = [_distribution_figure(results, metric, out)]
-    if sampler is not None and (scenario is not None or scenarios):
+    n_envelope = min(int(n_envelope), results[0].n)
+    if n_envelope and sampler is not None and (scenario is not None or scenarios):
         runs = dict(scenarios or {})
         for mc in results:  # the scenario's own controller keeps its gains (Scenario.replace)
             if mc.controller not in runs:
                 runs[mc.controller] = scenario.replace(controller=mc.controller)
-        figs.append(_envelope_figure(results, runs, sampler, n_envelope, out))
+        figs.append(_envelope_figure(results, runs, sampler, n_envelope, out, progress))
     inputs = input_table(results[0])
     cats = categories(sampler, inputs)
     top = _top_inputs(results[0], inputs, metric, cats)
@@ -217,13 +232,38 @@ def _distribution_figure(results, metric: str, out: Path):
     return "Distribution per controller", save(fig, out / f"{metric}_distribution.png").name
 
 
-def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path):
+def envelope_lanes(n_envelope: int, devices=None) -> int:
+    """Samples the envelopes' re-run computes for ``n_envelope`` of them: whole aligned blocks
+    (``jaxsmc.sim.batch.run_blocks``), so 64 cost as much as 256 per device."""
+    import jax
+
+    from jaxsmc.sim.batch import block_size
+
+    devices = list(devices if devices is not None else jax.local_devices())
+    block = block_size(devices[0]) * len(devices)
+    return -(-int(n_envelope) // block) * block if n_envelope > 0 else 0
+
+
+def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, progress=False):
+    import sys
+    import time
+
     from jaxsmc.reporting.plotting import new_figure, save
 
     seed = results[0].seed
-    env = {
-        mc.controller: envelopes(runs[mc.controller], sampler, seed, n_envelope) for mc in results
-    }
+    env = {}
+    for mc in results:
+        if progress:
+            print(
+                f"report: error envelopes of {mc.controller}: running samples 0-{n_envelope - 1} "
+                f"again with logging ({envelope_lanes(n_envelope)} lanes, whole blocks)...",
+                file=sys.stderr,
+                flush=True,
+            )
+        t0 = time.perf_counter()
+        env[mc.controller] = envelopes(runs[mc.controller], sampler, seed, n_envelope)
+        if progress:
+            print(f"report: ... done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     ne = next(iter(env.values()))["p50"].shape[-1]
     plant = next(iter(runs.values())).plant
     names = plant.error_names or tuple(f"e{i}" for i in range(ne))
