@@ -94,8 +94,12 @@ def test_montecarlo_report_and_resume(tmp_path):
     before = {f: (out / f).read_bytes() for f in files}
     (out / "runs" / "smc" / "result.npz").unlink()  # as if interrupted before the merge
     (out / "runs" / "smc" / "chunks" / "chunk_000000.npz").unlink()
-    again = _cli(*args, "--resume")  # recomputes the missing chunk: the same result files
+    assert "## Error envelopes" in report and (out / "error_envelopes.png").exists()
+    # Recomputes the missing chunk: the same result files; --envelope 0 draws no envelopes.
+    again = _cli(*args, "--resume", "--envelope", "0")
     assert first == again
+    assert "Error envelopes" not in (out / "report.md").read_text()
+    assert not (out / "error_envelopes.png").exists()  # not left over from the first report
     for f in files:
         assert (out / f).read_bytes() == before[f], f
     a = np.load(out / "runs" / "smc" / "result.npz")
@@ -103,28 +107,17 @@ def test_montecarlo_report_and_resume(tmp_path):
 
 
 def test_montecarlo_envelope_option_reaches_the_report(tmp_path):
-    """--envelope N: the plan line and stderr say what the report runs again, the figure is drawn
-    from N samples; --envelope 0 draws none and runs nothing again."""
-    base = ["montecarlo", "flexarm-regulation", "--samples", "3", "--set", "t_final=0.2"]
-    cmd = [
-        sys.executable,
-        "-m",
-        "jaxsmc.cli",
-        *base,
-        "--envelope",
-        "2",
-        "--out",
-        str(tmp_path / "a"),
-    ]
+    """--envelope N: the plan line and stderr say what the report runs again (--envelope 0:
+    test_montecarlo_report_and_resume)."""
+    out = str(tmp_path / "a")
+    cmd = [sys.executable, "-m", "jaxsmc.cli", "montecarlo", "flexarm-regulation", "--samples", "3"]
+    cmd += ["--set", "t_final=0.2", "--envelope", "2", "--out", out]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "then the report's envelopes run 2 samples again" in r.stderr
     assert "report: error envelopes of asosmc: running samples 0-1 again with logging" in r.stderr
     assert "## Error envelopes" in (tmp_path / "a" / "report.md").read_text()
     assert (tmp_path / "a" / "error_envelopes.png").exists()
-    _cli(*base, "--envelope", "0", "--out", str(tmp_path / "b"), "--quiet")
-    assert "Error envelopes" not in (tmp_path / "b" / "report.md").read_text()
-    assert not (tmp_path / "b" / "error_envelopes.png").exists()
 
 
 def test_import_makes_a_users_scenarios_visible(tmp_path):

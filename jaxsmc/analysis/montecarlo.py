@@ -21,7 +21,8 @@ import numpy as np
 from jaxsmc import __version__
 from jaxsmc.analysis.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
 from jaxsmc.reporting.stats import describe, wilson_interval
-from jaxsmc.sim.batch import run_batch
+from jaxsmc.sim import progress
+from jaxsmc.sim.batch import count_blocks, run_batch
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
 
@@ -326,6 +327,14 @@ def _sampler_id(sampler) -> str:
     return _qualname(sampler)
 
 
+def _within_chunk(bar, sc, idx, devices):
+    """Move ``bar`` while a chunk runs, from the rollout's step counts (``sim.progress``): a
+    chunk of the RLV's whole reentry runs for minutes."""
+    if bar is None:
+        return contextlib.nullcontext()
+    return progress.into_bar(bar, len(idx), sc.n_steps, count_blocks(idx, devices))
+
+
 def _progress(total, enabled, desc):
     if not enabled:
         return None
@@ -446,7 +455,8 @@ def _run(sc, sampler, n, seed, chunk_size, folder, progress, metrics, devices, f
         else:
             if bar is not None and c == 0:
                 bar.set_postfix_str("compiling, then the first chunk", refresh=True)
-            res, inputs = run_batch(sc, sampler, key, idx, metrics=metrics, devices=devices)
+            with _within_chunk(bar, sc, idx, devices):
+                res, inputs = run_batch(sc, sampler, key, idx, metrics=metrics, devices=devices)
             data = {"fail_step": res.fail_step}
             data |= {f"metrics/{k}": v for k, v in res.metrics.items()}
             data |= {f"inputs/{k}": v for k, v in _flatten(inputs).items()}
@@ -457,7 +467,7 @@ def _run(sc, sampler, n, seed, chunk_size, folder, progress, metrics, devices, f
         if bar is not None:
             if c == 0:
                 bar.set_postfix_str("", refresh=False)
-            bar.update(len(idx))
+            bar.update(int(idx[-1]) + 1 - bar.n)  # the chunk's samples, whatever it showed
     if bar is not None:
         bar.close()
     if n_proc > 1:

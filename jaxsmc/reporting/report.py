@@ -5,8 +5,10 @@ Tables are Parquet when pandas and pyarrow are installed (the ``[parquet]`` extr
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +84,9 @@ def write_table(path: Path, table: dict) -> Path:
         return path
 
 
+ENVELOPE_FIGURE = "error_envelopes.png"
+
+
 def envelopes(sc, sampler, seed: int, n_traj: int = 64, points: int = 200) -> dict:
     """Percentile bands of |e| over time from the first ``n_traj`` samples (logged decimated)."""
     from jaxsmc.sim.batch import run_batch
@@ -139,6 +144,8 @@ def write_report(
             if mc.controller not in runs:
                 runs[mc.controller] = scenario.replace(controller=mc.controller)
         figs.append(_envelope_figure(results, runs, sampler, n_envelope, out, progress))
+    else:  # a resumed study's folder keeps no figure of an earlier report that this one lacks
+        (out / ENVELOPE_FIGURE).unlink(missing_ok=True)
     inputs = input_table(results[0])
     cats = categories(sampler, inputs)
     top = _top_inputs(results[0], inputs, metric, cats)
@@ -244,26 +251,37 @@ def envelope_lanes(n_envelope: int, devices=None) -> int:
     return -(-int(n_envelope) // block) * block if n_envelope > 0 else 0
 
 
-def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, progress=False):
-    import sys
-    import time
+@contextlib.contextmanager
+def _rerun_bar(enabled: bool, controller: str, sc, n: int):
+    """A progress bar over the envelopes' re-run of samples 0 … n − 1 (``sim.progress``)."""
+    if not enabled:
+        yield
+        return
+    from tqdm.auto import tqdm
 
+    from jaxsmc.sim import progress
+    from jaxsmc.sim.batch import count_blocks
+
+    print(
+        f"report: error envelopes of {controller}: running samples 0-{n - 1} again with logging "
+        f"({envelope_lanes(n)} lanes, whole blocks)",
+        file=sys.stderr,
+        flush=True,
+    )
+    with tqdm(total=n, desc=f"envelopes/{controller}", unit="sample", file=sys.stderr) as bar:
+        with progress.into_bar(bar, n, sc.n_steps, count_blocks(np.arange(n))):
+            yield
+        bar.update(n - bar.n)
+
+
+def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, progress=False):
     from jaxsmc.reporting.plotting import new_figure, save
 
     seed = results[0].seed
     env = {}
     for mc in results:
-        if progress:
-            print(
-                f"report: error envelopes of {mc.controller}: running samples 0-{n_envelope - 1} "
-                f"again with logging ({envelope_lanes(n_envelope)} lanes, whole blocks)...",
-                file=sys.stderr,
-                flush=True,
-            )
-        t0 = time.perf_counter()
-        env[mc.controller] = envelopes(runs[mc.controller], sampler, seed, n_envelope)
-        if progress:
-            print(f"report: ... done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        with _rerun_bar(progress, mc.controller, runs[mc.controller], n_envelope):
+            env[mc.controller] = envelopes(runs[mc.controller], sampler, seed, n_envelope)
     ne = next(iter(env.values()))["p50"].shape[-1]
     plant = next(iter(runs.values())).plant
     names = plant.error_names or tuple(f"e{i}" for i in range(ne))
@@ -285,7 +303,7 @@ def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, p
         axes[-1, j].set_xlabel("time [s]")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Error envelopes per controller: percentiles over the first {n_envelope} samples")
-    return "Error envelopes", save(fig, out / "error_envelopes.png").name
+    return "Error envelopes", save(fig, out / ENVELOPE_FIGURE).name
 
 
 def categories(sampler, inputs: dict) -> dict:

@@ -27,6 +27,7 @@ __all__ = [
     "run_batch",
     "run_blocks",
     "block_size",
+    "count_blocks",
 ]
 
 _NOISE_STREAM = 0x5E15E
@@ -122,6 +123,14 @@ def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=N
         return chunked_rollout(core, sampler, key, idx, metrics=metrics, log_every=log_every)
 
     return run_blocks(call, indices, devices, chunk_call=chunk_call)
+
+
+def count_blocks(indices, devices=None) -> int:
+    """How many aligned blocks ``run_blocks`` runs for ``indices`` on ``devices``: each is one
+    sweep of the steps on every device, one after another (``sim.progress.steps_done``)."""
+    devices = list(devices if devices is not None else jax.local_devices())
+    block = block_size(devices[0]) * len(devices)
+    return len(np.unique(np.asarray(indices, dtype=np.int64) // block))
 
 
 def run_blocks(call, indices, devices=None, chunk_call=None, chunks=None):

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.metrics import streaming
+from jaxsmc.sim import progress
 from jaxsmc.sim.integrators import INCREMENT_FNS, INTEGRATOR_FNS, compensated_add, stage_times
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Clock
@@ -259,7 +260,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     def flat_periods(c, m):
         return jax.lax.scan(lambda cc, _: (control_period(cc)[0], None), c, length=m)[0]
 
-    def periods(c, m):
+    def periods(c, m, ticks=False):
         # Two-level scan with a checkpointed inner block: reverse-mode memory O(√m), not O(m);
         # the forward pass is unchanged. The block is a divisor of m when one is near √m, so the
         # period body is compiled once (a remainder scan would compile it a second time).
@@ -267,7 +268,10 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         outer, rest = divmod(m, inner)
         if outer > 1:
             block = jax.checkpoint(lambda cc: flat_periods(cc, inner))
-            c = jax.lax.scan(lambda cc, _: (block(cc), None), c, length=outer)[0]
+            body = lambda cc, _: (block(cc), None)  # noqa: E731
+            c = jax.lax.scan(
+                progress.ticking(body, n_steps, outer) if ticks else body, c, length=outer
+            )[0]
         else:
             rest = m
         return flat_periods(c, rest) if rest else c
@@ -288,7 +292,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
 
     log = None
     if log_every is None:
-        carry = periods(carry0, n_ctrl)
+        carry = periods(carry0, n_ctrl, ticks=True)
     else:
         block = max(log_every, kc)
         if block % log_every or block % kc or n_steps % block:
@@ -303,7 +307,10 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
             recs = jax.tree_util.tree_map(lambda a: a[::log_every], recs)
             return periods(c, block // kc - 1), recs
 
-        carry, recs = jax.lax.scan(log_block, carry0, length=n_steps // block)
+        n_blocks = n_steps // block
+        carry, recs = jax.lax.scan(
+            progress.ticking(log_block, n_steps, n_blocks), carry0, length=n_blocks
+        )
         recs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), recs)
         k, x, cstate, astate, u, _, _, _, _, _ = carry
         t_end = time(k)

@@ -1,0 +1,106 @@
+"""Progress from inside a running rollout (``sim.progress``): the ticks arrive while it runs,
+installing a sink changes neither the program nor a bit of the result, and the command line's
+bar moves within a chunk."""
+
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import jaxsmc as js
+from jaxsmc.sim import progress
+from jaxsmc.sim.batch import batch_rollout, count_blocks, run_batch
+from jaxsmc.sim.keys import seed_key
+
+ARM = "flexarm-regulation"
+
+
+def _arm(t_final):
+    return js.scenarios.get(ARM, t_final=t_final), js.scenarios.sampler(ARM)
+
+
+def test_ticks_reach_the_sink_and_change_no_bit(monkeypatch):
+    sc, samp = _arm(20.0)
+    assert sc.n_steps >= progress.TICK_MIN_STEPS
+    idx = np.arange(5)
+    plain, _ = run_batch(sc, samp, seed_key(3), idx)
+    compiled = batch_rollout._cache_size()
+    ticks = []
+    with progress.reporting(ticks.append):
+        watched, _ = run_batch(sc, samp, seed_key(3), idx)
+    assert batch_rollout._cache_size() == compiled  # the same program, not a recompile
+    for k in plain.metrics:
+        assert np.array_equal(plain.metrics[k], watched.metrics[k], equal_nan=True), k
+    assert np.array_equal(plain.fail_step, watched.fail_step)
+    assert np.array_equal(plain.x_final, watched.x_final)
+    # The same bits as a program compiled without the ticks at all.
+    monkeypatch.setattr(progress, "TICK_MIN_STEPS", 10**12)
+    jax.clear_caches()
+    silent, _ = run_batch(sc, samp, seed_key(3), idx)
+    monkeypatch.undo()
+    jax.clear_caches()
+    for k in plain.metrics:
+        assert np.array_equal(plain.metrics[k], silent.metrics[k], equal_nan=True), k
+    assert np.array_equal(plain.x_final, silent.x_final)
+    # One sweep of the outer scan: rising counts up to the run's end, at most TICKS_PER_RUN.
+    assert progress.TICKS_PER_RUN // 2 <= len(ticks) <= progress.TICKS_PER_RUN
+    assert ticks == sorted(set(ticks)) and 0.9 * sc.n_steps <= ticks[-1] <= sc.n_steps
+    # The logged path ticks as well (the report's envelopes run it); a short run does not tick.
+    ticks.clear()
+    with progress.reporting(ticks.append):
+        run_batch(sc, samp, seed_key(3), idx[:1], log_every=100)
+    assert len(ticks) >= 10 and ticks[-1] == sc.n_steps
+    ticks.clear()
+    with progress.reporting(ticks.append):
+        run_batch(*_arm(0.4), seed_key(3), idx[:1])
+    assert ticks == []
+
+
+def test_gradient_through_a_ticking_rollout(monkeypatch):
+    """Reverse mode through the ticks (tuning, sensitivity): the same gradient as without them."""
+    from jaxsmc.sim.rollout import rollout
+
+    sc, _ = _arm(20.0)
+
+    def grad():
+        f = lambda x0: rollout(sc.core().replace(x0=x0)).metrics["iae"].sum()  # noqa: E731
+        return np.asarray(jax.jit(jax.grad(f))(jax.numpy.asarray(sc.x0)))
+
+    ticks = []
+    with progress.reporting(ticks.append):
+        g = grad()
+    assert ticks and np.all(np.isfinite(g)) and np.any(g != 0)
+    monkeypatch.setattr(progress, "TICK_MIN_STEPS", 10**12)
+    assert np.array_equal(g, grad())
+
+
+def test_one_sink_at_a_time():
+    with progress.reporting(lambda k: None):
+        with pytest.raises(RuntimeError, match="already installed"):
+            with progress.reporting(lambda k: None):
+                pass
+    with progress.reporting(lambda k: None):  # the first one was removed on exit
+        pass
+
+
+def test_steps_done_counts_sweeps_and_tolerates_repeats():
+    seen = []
+    sink = progress.steps_done(n_steps=100, blocks=2, update=seen.append, every=0.1)
+    for k in (20, 40, 60, 80, 100, 10, 50, 40, 100):  # 40 after 50: a repeated tick
+        sink(k)
+    assert seen == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0])
+    assert count_blocks(np.arange(3)) == 1
+    assert count_blocks(np.array([0, 10**6])) == 2
+
+
+def test_montecarlo_bar_moves_within_a_chunk():
+    """As typed: one chunk of 3 samples; stderr shows the bar at 1/3 and 2/3 before 3/3."""
+    r = subprocess.run(
+        [sys.executable, "-m", "jaxsmc.cli", "montecarlo", ARM, "--samples", "3"]
+        + ["--set", "t_final=20"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "1/3 [" in r.stderr and "2/3 [" in r.stderr and "3/3 [" in r.stderr
