@@ -106,16 +106,20 @@ def test_montecarlo_report_and_resume(tmp_path):
     assert a["fail_step"].shape == (6,)
 
 
-def test_montecarlo_envelope_option_reaches_the_report(tmp_path):
-    """--envelope N: the plan line and stderr say what the report runs again (--envelope 0:
-    test_montecarlo_report_and_resume)."""
+def test_montecarlo_progress_and_envelopes_as_typed(tmp_path):
+    """The bar moves within a chunk (1/3, 2/3 before 3/3: the rollout's ticks); --envelope N: the
+    plan line and stderr say what the report runs again, and its bar moves too (the logged
+    path's ticks). --envelope 0: test_montecarlo_report_and_resume."""
     out = str(tmp_path / "a")
     cmd = [sys.executable, "-m", "jaxsmc.cli", "montecarlo", "flexarm-regulation", "--samples", "3"]
-    cmd += ["--set", "t_final=0.2", "--envelope", "2", "--out", out]
+    cmd += ["--set", "t_final=20", "--envelope", "2", "--out", out]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "then the report's envelopes run 2 samples again" in r.stderr
-    assert "report: error envelopes of asosmc: running samples 0-1 again with logging" in r.stderr
+    study, report = r.stderr.split("report: error envelopes of asosmc: ")
+    assert "then the report's envelopes run 2 samples again" in study
+    assert "1/3 [" in study and "2/3 [" in study and "3/3 [" in study
+    assert report.startswith("running samples 0-1 again with logging")
+    assert "envelopes/asosmc:  50%" in report and "2/2 [" in report
     assert "## Error envelopes" in (tmp_path / "a" / "report.md").read_text()
     assert (tmp_path / "a" / "error_envelopes.png").exists()
 

@@ -1,9 +1,6 @@
 """Progress from inside a running rollout (``sim.progress``): the ticks arrive while it runs,
-installing a sink changes neither the program nor a bit of the result, and the command line's
-bar moves within a chunk."""
-
-import subprocess
-import sys
+installing a sink changes neither the program nor a bit of the result (the command line's bars:
+``tests/test_cli.py::test_montecarlo_progress_and_envelopes_as_typed``)."""
 
 import jax
 import numpy as np
@@ -47,11 +44,7 @@ def test_ticks_reach_the_sink_and_change_no_bit(monkeypatch):
     # One sweep of the outer scan: rising counts up to the run's end, at most TICKS_PER_RUN.
     assert progress.TICKS_PER_RUN // 2 <= len(ticks) <= progress.TICKS_PER_RUN
     assert ticks == sorted(set(ticks)) and 0.9 * sc.n_steps <= ticks[-1] <= sc.n_steps
-    # The logged path ticks as well (the report's envelopes run it); a short run does not tick.
-    ticks.clear()
-    with progress.reporting(ticks.append):
-        run_batch(sc, samp, seed_key(3), idx[:1], log_every=100)
-    assert len(ticks) >= 10 and ticks[-1] == sc.n_steps
+    # A short run does not tick (the logged path's ticks: test_cli's envelope bar).
     ticks.clear()
     with progress.reporting(ticks.append):
         run_batch(*_arm(0.4), seed_key(3), idx[:1])
@@ -93,14 +86,3 @@ def test_steps_done_counts_sweeps_and_tolerates_repeats():
     assert seen == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0])
     assert count_blocks(np.arange(3)) == 1
     assert count_blocks(np.array([0, 10**6])) == 2
-
-
-def test_montecarlo_bar_moves_within_a_chunk():
-    """As typed: one chunk of 3 samples; stderr shows the bar at 1/3 and 2/3 before 3/3."""
-    r = subprocess.run(
-        [sys.executable, "-m", "jaxsmc.cli", "montecarlo", ARM, "--samples", "3"]
-        + ["--set", "t_final=20"],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "1/3 [" in r.stderr and "2/3 [" in r.stderr and "3/3 [" in r.stderr
