@@ -92,7 +92,6 @@ def main():
         metric="iae",
         scenario=sc,
         sampler=sampler,
-        n_envelope=min(64, n),
         title=f"{args.scenario}, {n} samples",
     )
     inputs = input_table(results[0])

@@ -8,7 +8,7 @@ import pytest
 
 import jaxsmc as js
 from jaxsmc.sim import progress
-from jaxsmc.sim.batch import batch_rollout, count_blocks, run_batch
+from jaxsmc.sim.batch import batch_rollout, count_blocks, run_batch, run_blocks
 from jaxsmc.sim.keys import seed_key
 
 ARM = "flexarm-regulation"
@@ -32,12 +32,16 @@ def test_ticks_reach_the_sink_and_change_no_bit(monkeypatch):
         assert np.array_equal(plain.metrics[k], watched.metrics[k], equal_nan=True), k
     assert np.array_equal(plain.fail_step, watched.fail_step)
     assert np.array_equal(plain.x_final, watched.x_final)
-    # The same bits as a program compiled without the ticks at all.
+    # The same bits as a program compiled without the ticks at all (a fresh jit of the same
+    # function, traced with ticking off; jax.clear_caches would slow every later test).
     monkeypatch.setattr(progress, "TICK_MIN_STEPS", 10**12)
-    jax.clear_caches()
-    silent, _ = run_batch(sc, samp, seed_key(3), idx)
+    fresh = jax.jit(batch_rollout.__wrapped__, static_argnames=("sampler", "metrics", "log_every"))
+    core, key = sc.core(), seed_key(3)
+    quiet = []
+    with progress.reporting(quiet.append):
+        silent, _ = run_blocks(lambda i: fresh(core, samp, key, i), idx)
+    assert quiet == []  # it was compiled without them
     monkeypatch.undo()
-    jax.clear_caches()
     for k in plain.metrics:
         assert np.array_equal(plain.metrics[k], silent.metrics[k], equal_nan=True), k
     assert np.array_equal(plain.x_final, silent.x_final)
