@@ -259,10 +259,13 @@ def test_report_envelopes_show_only_samples_of_the_study(tmp_path, monkeypatch):
     sc, samp = _arm(), js.scenarios.sampler(ARM)
     mc = js.monte_carlo(sc, n=3, seed=0, progress=False)
     asked = []
-    real = report.envelopes
-    monkeypatch.setattr(
-        report, "envelopes", lambda *a, **k: asked.append(a[3]) or real(*a, **k)
-    )  # fmt: skip
+
+    def envelopes(sc, sampler, seed, n_traj):  # what was asked for, not a re-run
+        asked.append(n_traj)
+        t, band = np.linspace(0.0, 0.2, 5), np.ones((5, 2))
+        return {"t": t, "p5": band, "p50": band, "p95": band, "max": band, "n": n_traj}
+
+    monkeypatch.setattr(report, "envelopes", envelopes)
     report.write_report(mc, tmp_path / "r", scenario=sc, sampler=samp)
     assert asked == [3]
     for bad in (-1, 2.5, True):

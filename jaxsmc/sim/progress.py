@@ -34,7 +34,10 @@ _SINK = None
 def _host_tick(k) -> None:
     sink = _SINK
     if sink is not None:
-        sink(int(np.asarray(k)))
+        try:
+            sink(int(np.asarray(k)))
+        except Exception:  # noqa: BLE001 - a display that fails must not fail the run
+            pass
 
 
 #: Runs shorter than this many steps send no ticks: they end within seconds, and a host call
@@ -77,20 +80,23 @@ def tick(k) -> None:
 def reporting(sink):
     """Within the block, ``sink(k)`` receives the step counts that running rollouts ``tick``.
 
-    The sink runs on one of XLA's host threads, once per outer iteration of a block (for a block
-    sharded over several devices, once: the callback runs on one device), and more than once
-    under a transformation that repeats the forward pass: keep it cheap and let it tolerate
-    counts out of order (``steps_done`` does). One sink at a time per process."""
+    The sink runs on one of XLA's host threads, once per tick (for a block sharded over several
+    devices, once: the callback runs on one device), and more than once under a transformation
+    that repeats the forward pass: keep it cheap and let it tolerate counts out of order
+    (``steps_done`` does); an exception it raises is dropped. One sink at a time per process:
+    while one is installed, another ``reporting`` (a second study in another thread) installs
+    nothing, and its run goes on unwatched."""
     global _SINK
     with _LOCK:
-        if _SINK is not None:
-            raise RuntimeError("a progress sink is already installed in this process")
-        _SINK = sink
+        mine = _SINK is None
+        if mine:
+            _SINK = sink
     try:
         yield
     finally:
-        with _LOCK:
-            _SINK = None
+        if mine:
+            with _LOCK:
+                _SINK = None
 
 
 class steps_done:
