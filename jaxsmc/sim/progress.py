@@ -1,6 +1,6 @@
 """Progress from inside a running rollout: its step count, sent to the host while it runs.
 
-A chunk of the RLV's whole reentry (3.1e6 steps) runs for a quarter of an hour, and a progress
+A chunk of the RLV's whole reentry (3.1e6 steps) runs for over 20 minutes, and a progress
 bar that moves only when a chunk ends says nothing for that long. The rollout's outermost scan
 (over checkpointed blocks of about √m control periods, or over logged blocks, ``sim.rollout``)
 calls ``tick`` with the steps done so far, about ``TICKS_PER_RUN`` times per run of at least
