@@ -9,6 +9,7 @@ one line on stderr with exit code 2, never a traceback, and always before the fi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import shutil
@@ -119,6 +120,24 @@ def cmd_list(args) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _steps_bar(enabled: bool, sc):
+    """A bar over the steps of one long simulation (``sim.progress``: runs that tick)."""
+    from jaxsmc.sim import progress
+
+    if not enabled or sc.n_steps < progress.TICK_MIN_STEPS:
+        yield
+        return
+    from tqdm.auto import tqdm
+
+    name = f"{sc.name}/{sc.controller.name}"
+    with tqdm(total=sc.n_steps, desc=name, unit="step", unit_scale=True, file=sys.stderr) as bar:
+        bar.set_postfix_str("compiling", refresh=True)
+        with progress.into_bar(bar, sc.n_steps, sc.n_steps, 1):
+            yield
+        bar.update(sc.n_steps - bar.n)
+
+
 def cmd_simulate(args) -> int:
     import numpy as np
 
@@ -155,7 +174,8 @@ def cmd_simulate(args) -> int:
             check_writable(path, what, folder=False)
     for w in js.scenarios.check(sc):  # legal but probably not meant, e.g. a fault past t_final
         print(f"jaxsmc: warning: {w}", file=sys.stderr)
-    tr = js.simulate(sc, log_every=log_every)
+    with _steps_bar(not args.quiet, sc):
+        tr = js.simulate(sc, log_every=log_every)
     which = "" if args.sample is None else f", Monte-Carlo sample {args.sample} of seed {seed}"
     print(
         f"{nominal.name} / {sc.controller.name}{which}: {sc.n_steps} steps of {sc.dt:g} s"
@@ -754,6 +774,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH.FIELD=VALUE",
         help="override one dispersion entry for --sample, e.g. params.Ks1.high=1.3 (repeatable; "
         f"{DISP_FIELDS}; default none)",
+    )
+    sp.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bar (shown on stderr for runs of 20 000 steps or more)",
     )
     sp.set_defaults(fn=cmd_simulate)
 

@@ -57,6 +57,17 @@ def test_simulate_writes_json_and_plot(tmp_path):
     assert png.stat().st_size > 10_000
 
 
+def test_long_simulate_shows_its_steps_unless_quiet():
+    args = [sys.executable, "-m", "jaxsmc.cli", "simulate", "flexarm-regulation"]
+    args += ["--set", "t_final=20", "--log-every", "1000"]
+    shown = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert shown.returncode == 0, shown.stderr[-3000:]
+    assert "flexarm-regulation/asosmc: 100%" in shown.stderr and "20.0k/20.0k [" in shown.stderr
+    quiet = subprocess.run([*args, "--quiet"], capture_output=True, text=True, timeout=600)
+    assert quiet.returncode == 0 and quiet.stderr == ""
+    assert quiet.stdout == shown.stdout  # the same run
+
+
 def test_montecarlo_report_and_resume(tmp_path):
     out = tmp_path / "mc"
     args = [
