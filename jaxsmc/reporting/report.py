@@ -242,13 +242,9 @@ def _distribution_figure(results, metric: str, out: Path):
 def envelope_lanes(n_envelope: int, devices=None) -> int:
     """Samples the envelopes' re-run computes for ``n_envelope`` of them: whole aligned blocks
     (``jaxsmc.sim.batch.run_blocks``), so 64 cost as much as 256 per device."""
-    import jax
+    from jaxsmc.sim.batch import lanes_computed
 
-    from jaxsmc.sim.batch import block_size
-
-    devices = list(devices if devices is not None else jax.local_devices())
-    block = block_size(devices[0]) * len(devices)
-    return -(-int(n_envelope) // block) * block if n_envelope > 0 else 0
+    return lanes_computed(np.arange(n_envelope), devices) if n_envelope > 0 else 0
 
 
 @contextlib.contextmanager

@@ -28,6 +28,7 @@ __all__ = [
     "run_blocks",
     "block_size",
     "count_blocks",
+    "lanes_computed",
 ]
 
 _NOISE_STREAM = 0x5E15E
@@ -125,12 +126,22 @@ def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=N
     return run_blocks(call, indices, devices, chunk_call=chunk_call)
 
 
+def _layout(devices):
+    """(devices as a list, lanes of one aligned block over all of them)."""
+    devices = list(devices if devices is not None else jax.local_devices())
+    return devices, block_size(devices[0]) * len(devices)
+
+
 def count_blocks(indices, devices=None) -> int:
     """How many aligned blocks ``run_blocks`` runs for ``indices`` on ``devices``: each is one
     sweep of the steps on every device, one after another (``sim.progress.steps_done``)."""
-    devices = list(devices if devices is not None else jax.local_devices())
-    block = block_size(devices[0]) * len(devices)
+    _, block = _layout(devices)
     return len(np.unique(np.asarray(indices, dtype=np.int64) // block))
+
+
+def lanes_computed(indices, devices=None) -> int:
+    """How many samples ``run_blocks`` computes for ``indices``: its whole aligned blocks."""
+    return count_blocks(indices, devices) * _layout(devices)[1]
 
 
 def run_blocks(call, indices, devices=None, chunk_call=None, chunks=None):
@@ -148,11 +159,10 @@ def run_blocks(call, indices, devices=None, chunk_call=None, chunks=None):
     at a multiple of ``chunks`` then goes in one call, its (chunks, B) lanes sharded along B, so
     each block still meets the same per-block code.
     """
-    devices = list(devices if devices is not None else jax.local_devices())
+    devices, block = _layout(devices)
     indices = np.asarray(indices, dtype=np.int64)
     if indices.ndim != 1 or indices.shape[0] == 0:
         raise ValueError(f"indices must be a non-empty 1-D array, got shape {indices.shape}")
-    block = block_size(devices[0]) * len(devices)
     if len(devices) > 1:
         mesh = Mesh(np.array(devices), ("batch",))
         place = NamedSharding(mesh, PartitionSpec("batch"))

@@ -29,7 +29,7 @@ import numpy as np
 
 from jaxsmc.metrics import streaming
 from jaxsmc.sim import progress
-from jaxsmc.sim.integrators import INCREMENT_FNS, INTEGRATOR_FNS, compensated_add, stage_times
+from jaxsmc.sim.integrators import INCREMENT_FNS, compensated_add, stage_times
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Clock
 
@@ -157,7 +157,6 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     ``metrics``: a tuple of streaming metrics; None: the scenario's own (``sc.metric_set``).
     """
     plant, ctrl = sc.plant, sc.controller
-    step_fn = INTEGRATOR_FNS[sc.integrator]
     increment_fn = INCREMENT_FNS[sc.integrator]
     dt, kc = sc.dt, sc.steps_per_control
     n_steps = sc.n_steps
@@ -215,10 +214,10 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
             acc_new = acc_fns.update(acc, k, t, e, r, u, dt, signals=sig)
         else:
             acc_new = acc_fns.update(acc, k, t, e, r, u, dt)
-        if comp is None:
-            x_new = step_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
+        dx = increment_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
+        if comp is None:  # the integrator's own x + Δx, bit for bit
+            x_new = jax.tree_util.tree_map(lambda xi, di: xi + di, x, dx)
         else:  # Plant.compensated: x + Δx by compensated summation
-            dx = increment_fn(plant.dynamics, t, x, u, p, dt, forcing=forc)
             x_new, comp_new = compensated_add(x, comp, dx)
         if plant.project is not None:
             x_new = plant.project(x_new, p)
