@@ -19,8 +19,11 @@ from benchmarks import harness, reference_lv
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("loop", ["lv", "flexarm"])
+@pytest.mark.parametrize("loop", ["lv", "flexarm", "hsv"])
 def test_references_agree_with_jaxsmc_in_float64(loop):
+    """Every reference against jaxsmc on the same 8 dispersed samples (the per-sample loop on
+    ``check_n_loop`` of them): float64 to the loop's ``check_rtol``, float32 against jaxsmc's
+    float32 run to 1e-3 of the batch's largest value (the reentry loop: test_bench_reentry)."""
     res = harness.check(harness.LOOPS[loop])
     for impl in harness.REF_IMPLS:
         if "skipped" in res[impl]:
@@ -160,16 +163,13 @@ def test_benchmarks_study_refuses_negative_rounds(tmp_path):
 
 @pytest.mark.slow
 def test_bench_quick_writes_the_promised_json(tmp_path):
-    """`jaxsmc bench --quick --json FILE` as a user types it (a subprocess of the command), on the
-    hypersonic loop (the launch vehicle's goes through the same harness in
-    test_benchmarks_study_smoke, every loop's references are checked in process by
-    test_references_agree_with_jaxsmc_*). Its hsv references are the hsv agreement test: each
-    checked against jaxsmc on 8 dispersed samples (every one, the per-sample loop included) before
-    it is
-    timed, float64 to 1e-8 relative, float32 against jaxsmc's float32 run to 1e-3 of the batch's
-    largest value."""
+    """`jaxsmc bench --quick --rounds 2 --json FILE` as a user types it (a subprocess of the
+    command), on the lightest loop, the arm (the launch vehicle's goes through the same harness in
+    test_benchmarks_study_smoke; every loop's references are checked in process by
+    test_references_agree_with_jaxsmc_*): each reference checked on 8 dispersed samples before it
+    is timed, two paired rounds, the JSON's promised keys."""
     out = tmp_path / "bench.json"
-    loops = "hsv"
+    loops = "flexarm"
     r = subprocess.run(
         [
             sys.executable,
@@ -192,7 +192,7 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
     assert "wrote" in r.stdout
     res = json.loads(out.read_text())
     assert {"cpu", "cores", "jax"} <= set(res["machine"])
-    assert set(res["loops"]) == {"hsv"}
+    assert set(res["loops"]) == {"flexarm"}
     for loop in res["loops"]:
         r = res["loops"][loop]
         thr = r["throughput"]
@@ -211,24 +211,25 @@ def test_bench_quick_writes_the_promised_json(tmp_path):
         if "numba" in refs:
             assert r["ratios"]["numba_float32"] > 0
         assert r["jaxsmc"]["8192"]["runner"] == "run_batch"
-    hsv = res["loops"]["hsv"]
-    assert {"throughput", "ratios", "references", "jaxsmc", "compile_s"} <= set(hsv)
-    assert hsv["scenario"] == "hsv-case3" and hsv["controller"] == "fannc"
-    check = hsv["references"]["check"]
+    arm = res["loops"]["flexarm"]
+    assert {"throughput", "ratios", "references", "jaxsmc", "compile_s"} <= set(arm)
+    assert arm["scenario"] == "flexarm-tracking" and arm["controller"] == "asosmc"
+    check = arm["references"]["check"]
+    n_loop = harness.LOOPS["flexarm"].check_n_loop
     for impl in refs + (["numba_float32"] if "numba" in refs else []):
         c = check[impl]
-        assert c["ok"] and c["samples"] == 8, (impl, c)
+        assert c["ok"] and c["samples"] == (n_loop if impl == "numpy_loop" else 8), (impl, c)
         assert c["max_rel"] <= c["rtol"] == (1e-3 if impl.endswith("float32") else 1e-8), c
     if "numba" in refs:
-        assert hsv["ratios"]["numba_float32"] > 0
+        assert arm["ratios"]["numba_float32"] > 0
     # --rounds 2 reached the run: every timed reference has two paired rounds, the headline ratio
     # their median (of two: the mean).
-    rr = hsv["ratios_rounds"]
-    assert len(rr["jaxsmc"]) == 2 and rr["jaxsmc"][0] == hsv["throughput"]["jaxsmc"]["8192"]
+    rr = arm["ratios_rounds"]
+    assert len(rr["jaxsmc"]) == 2 and rr["jaxsmc"][0] == arm["throughput"]["jaxsmc"]["8192"]
     for impl in refs:
         pair = [j / t for j, t in zip(rr["jaxsmc"], rr[impl], strict=True)]
         assert rr["ratios"][impl] == pytest.approx(pair, rel=1e-12)
-        assert hsv["ratios"][impl] == pytest.approx(sum(pair) / 2, rel=1e-12)
+        assert arm["ratios"][impl] == pytest.approx(sum(pair) / 2, rel=1e-12)
 
 
 @pytest.mark.slow

@@ -29,6 +29,7 @@ import numpy as np
 
 from jaxsmc.metrics import streaming
 from jaxsmc.sim import progress
+from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.integrators import INCREMENT_FNS, compensated_add, stage_times
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Clock
@@ -222,7 +223,10 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         if plant.project is not None:
             x_new = plant.project(x_new, p)
         alive = fail < 0
-        ok = _all_finite(x_new) & plant.within_bounds(x_new, p)
+        # Computed once into a buffer: fused into the freeze below, XLA:CPU re-evaluated the
+        # check over every new state for each state element it wrote (+7 % on the launch
+        # vehicle and the RLV, +23 % on the arm; docs/performance.md, "Session 14").
+        ok = materialize(_all_finite(x_new) & plant.within_bounds(x_new, p), t)
         fail = jnp.where(alive & ~ok, k, fail)
         rec = _record(sc, cstates, t, x, u, ref, e, r, held) if log else None
         x = _tree_where(alive & ok, x_new, x)
