@@ -224,8 +224,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
             x_new = plant.project(x_new, p)
         alive = fail < 0
         # Computed once into a buffer: fused into the freeze below, XLA:CPU re-evaluated the
-        # check over every new state for each state element it wrote (+7 % on the launch
-        # vehicle and the RLV, +23 % on the arm; docs/performance.md, "Session 14").
+        # check over every new state for each state element it wrote (+5 % on the launch
+        # vehicle, +8 % on the RLV, +23 % on the arm; docs/performance.md, "Session 14").
         ok = materialize(_all_finite(x_new) & plant.within_bounds(x_new, p), t)
         fail = jnp.where(alive & ~ok, k, fail)
         rec = _record(sc, cstates, t, x, u, ref, e, r, held) if log else None
