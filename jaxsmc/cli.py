@@ -120,22 +120,14 @@ def cmd_list(args) -> int:
     return 0
 
 
-@contextlib.contextmanager
 def _steps_bar(enabled: bool, sc):
     """A bar over the steps of one long simulation (``sim.progress``: runs that tick)."""
     from jaxsmc.sim import progress
 
     if not enabled or sc.n_steps < progress.TICK_MIN_STEPS:
-        yield
-        return
-    from tqdm.auto import tqdm
-
+        return contextlib.nullcontext()
     name = f"{sc.name}/{sc.controller.name}"
-    with tqdm(total=sc.n_steps, desc=name, unit="step", unit_scale=True, file=sys.stderr) as bar:
-        bar.set_postfix_str("compiling", refresh=True)
-        with progress.into_bar(bar, sc.n_steps, sc.n_steps, 1):
-            yield
-        bar.update(sc.n_steps - bar.n)
+    return progress.bar(name, sc.n_steps, sc.n_steps, 1, "step", "compiling", unit_scale=True)
 
 
 def cmd_simulate(args) -> int:

@@ -244,7 +244,7 @@ def envelope_lanes(n_envelope: int, devices=None) -> int:
     (``jaxsmc.sim.batch.run_blocks``), so 64 cost as much as 256 per device."""
     from jaxsmc.sim.batch import lanes_computed
 
-    return lanes_computed(np.arange(n_envelope), devices) if n_envelope > 0 else 0
+    return lanes_computed(np.arange(n_envelope), devices)  # none for n_envelope = 0
 
 
 @contextlib.contextmanager
@@ -253,8 +253,6 @@ def _rerun_bar(enabled: bool, controller: str, sc, n: int):
     if not enabled:
         yield
         return
-    from tqdm.auto import tqdm
-
     from jaxsmc.sim import progress
     from jaxsmc.sim.batch import count_blocks
 
@@ -264,10 +262,9 @@ def _rerun_bar(enabled: bool, controller: str, sc, n: int):
         file=sys.stderr,
         flush=True,
     )
-    with tqdm(total=n, desc=f"envelopes/{controller}", unit="sample", file=sys.stderr) as bar:
-        with progress.into_bar(bar, n, sc.n_steps, count_blocks(np.arange(n))):
-            yield
-        bar.update(n - bar.n)
+    blocks = count_blocks(np.arange(n))
+    with progress.bar(f"envelopes/{controller}", n, sc.n_steps, blocks, "sample"):
+        yield
 
 
 def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, progress=False):

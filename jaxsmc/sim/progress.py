@@ -12,6 +12,7 @@ one never changes the program, its cache key or its bits (``tests/test_progress.
 from __future__ import annotations
 
 import contextlib
+import sys
 import threading
 
 import jax
@@ -23,6 +24,7 @@ __all__ = [
     "reporting",
     "steps_done",
     "into_bar",
+    "bar",
     "TICK_MIN_STEPS",
     "TICKS_PER_RUN",
 ]
@@ -139,3 +141,18 @@ def into_bar(bar, n_samples: int, n_steps: int, blocks: int):
             bar.update(new - bar.n)
 
     return reporting(steps_done(n_steps, blocks, update))
+
+
+@contextlib.contextmanager
+def bar(desc: str, total: int, n_steps: int, blocks: int, unit: str, note: str = "", **tqdm_kw):
+    """A tqdm bar on stderr over ``total`` units, moved by the ticks of the block's ``blocks``
+    sweeps of ``n_steps`` steps (``into_bar``) and full when the block ends; ``note``: a postfix
+    shown until the first tick (e.g. "compiling")."""
+    from tqdm.auto import tqdm
+
+    with tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, **tqdm_kw) as b:
+        if note:
+            b.set_postfix_str(note, refresh=True)
+        with into_bar(b, total, n_steps, blocks):
+            yield b
+        b.update(total - b.n)
