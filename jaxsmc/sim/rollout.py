@@ -304,11 +304,17 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
                 f"and divide the {n_steps} steps; got {log_every}"
             )
 
+        # The rest of a log block as one checkpointed flat scan: the period body is compiled
+        # once more (periods' split of an arbitrary count could add a remainder scan, a third
+        # copy: −20 % compile time on the launch vehicle, the same bits), and reverse mode
+        # stores one carry per block.
+        rest = jax.checkpoint(lambda cc: flat_periods(cc, block // kc - 1))
+
         def log_block(c, _):
             # Log the first control period of the block every `log_every` steps, run the rest.
             c, recs = control_period(c, log=True)
             recs = jax.tree_util.tree_map(lambda a: a[::log_every], recs)
-            return periods(c, block // kc - 1), recs
+            return (rest(c) if block > kc else c), recs
 
         n_blocks = n_steps // block
         carry, recs = jax.lax.scan(
