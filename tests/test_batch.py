@@ -165,7 +165,7 @@ def test_sharded_equals_single_device(tmp_path, devices):
     out = {}
     for d in (1, devices):
         path = tmp_path / f"d{d}.npz"
-        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
         subprocess.run(
             [sys.executable, str(script), str(d), str(path), os.path.dirname(__file__)],
             check=True,

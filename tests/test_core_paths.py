@@ -55,9 +55,11 @@ def test_second_identical_call_compiles_nothing():
     sc, samp = _scenario(), js.scenarios.sampler(NAME)
 
     def calls(s, lr):
-        js.monte_carlo(s, n=3, seed=1, sampler=samp, progress=False)
-        js.sensitivity(s, samp, n=2, seed=1, chunk_size=2)
-        js.worst_case(s, samp, n_starts=2, steps=1, learning_rate=lr, seed=1)
+        # The sizes of test_sample_i_is_the_same_in_every_entry_point: the same programs, which
+        # the run's persistent compilation cache then compiles once for both tests.
+        js.monte_carlo(s, n=4, seed=1, sampler=samp, progress=False)
+        js.sensitivity(s, samp, n=4, seed=1, chunk_size=4)
+        js.worst_case(s, samp, n_starts=4, steps=1, learning_rate=lr, seed=1)
 
     calls(sc, 0.05)
     before = _cache_sizes()
