@@ -304,10 +304,10 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
                 f"and divide the {n_steps} steps; got {log_every}"
             )
 
-        # The rest of a log block as one checkpointed flat scan: the period body is compiled
-        # once more (periods' split of an arbitrary count could add a remainder scan, a third
-        # copy: −20 % compile time on the launch vehicle, the same bits), and reverse mode
-        # stores one carry per block.
+        # The rest of a log block as one checkpointed flat scan, so the period body is compiled
+        # twice in all (the logged period, this scan): `periods`' split of an arbitrary count can
+        # add a remainder scan, a third copy (−20 % compile on the launch vehicle, same bits).
+        # Reverse mode stores one carry per block and recomputes the block.
         rest = jax.checkpoint(lambda cc: flat_periods(cc, block // kc - 1))
 
         def log_block(c, _):
