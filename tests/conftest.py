@@ -8,9 +8,10 @@ os.environ.setdefault("JAX_NUMPY_RANK_PROMOTION", "raise")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # One CPU device in every process the tests start (the command line, studies and notebooks ask
 # for one per core): two xdist workers already fill two cores, so a second device per process
-# only competed with the other worker (the launch-vehicle notebook's comparison ran 73 s on one
-# core with two devices, 54 s with one). Results do not depend on the device count; the tests of
-# that (test_batch, test_scaleout) and of the default count (test_cpu) set their own.
+# only shares a core with the first and doubles the lanes of every small Monte Carlo (one
+# block per device). Its effect on the suite's time is not measured (docs/performance.md,
+# "Session 15"). Results do not depend on the device count; the tests of that (test_batch,
+# test_scaleout) and of the default count (test_cpu) set their own.
 # `JAX_NUM_CPU_DEVICES=2 make test` runs every subprocess on two devices instead.
 os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
 sys.path.insert(0, os.path.dirname(__file__))

@@ -306,7 +306,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
 
         # The rest of a log block as one checkpointed flat scan, so the period body is compiled
         # twice in all (the logged period, this scan): `periods`' split of an arbitrary count can
-        # add a remainder scan, a third copy (−20 % compile on the launch vehicle, same bits).
+        # add a remainder scan, a third copy (launch vehicle: 277 → 207 fusions, same bits).
         # Reverse mode stores one carry per block and recomputes the block.
         rest = jax.checkpoint(lambda cc: flat_periods(cc, block // kc - 1))
 
