@@ -99,6 +99,33 @@ def test_channels_batch_and_vmap():
         assert np.isfinite(float(gL))
 
 
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_buffered_velocities_give_the_same_step(dtype):
+    """``update(..., t=t)`` (the velocities computed into a buffer, a kernel boundary) is the
+    same Euler step as the fused one: on 512 random states of each order, vmapped and jitted as
+    in a rollout, the two agree to 4 ulp of the state's scale on the few elements that differ at
+    all (the fused code rounds differently), and a gradient flows through the buffered form."""
+    with jax.enable_x64(dtype == jnp.float64):
+        for n in (1, 2):
+            g = dv.levant_gains(n, 2.0)
+            kz, kf = jax.random.split(jax.random.key(n))
+            z = jax.random.normal(kz, (512, 3, n + 1), dtype)
+            f = jax.random.normal(kf, (512, 3), dtype)
+
+            def step(t, z, f, g=g):
+                return dv.update(g, dv.DifferentiatorState(z), f, 1e-3, t=t).z
+
+            fused = jax.jit(jax.vmap(lambda z, f: step(None, z, f)))(z, f)
+            buffered = jax.jit(jax.vmap(step, (None, 0, 0)))(jnp.asarray(0.5, dtype), z, f)
+            assert buffered.dtype == fused.dtype == dtype
+            ulp = float(jnp.finfo(dtype).eps) * float(jnp.abs(fused).max())
+            assert float(jnp.abs(buffered - fused).max()) <= 4 * ulp
+            assert float(jnp.mean(buffered != fused)) <= 0.01  # measured: 9 of 4 608 at most
+            assert not np.array_equal(np.asarray(fused), np.asarray(z))  # the step moved
+        grad = jax.grad(lambda f: step(jnp.asarray(0.5, dtype), z[0], f).sum())(f[0])
+        assert np.all(np.isfinite(np.asarray(grad))) and float(jnp.abs(grad).sum()) > 0
+
+
 def test_validation():
     dv.levant_gains(5, 1.0).validate()
     with pytest.raises(ValueError, match="order must be an integer >= 1"):

@@ -45,6 +45,7 @@ import numpy as np
 
 from jaxsmc.controllers.switching import sig
 from jaxsmc.pytree import check_positive, pytree_dataclass, static_field
+from jaxsmc.sim.fusion import materialize
 
 __all__ = [
     "LAMBDA",
@@ -131,13 +132,18 @@ def _velocities(gains: DifferentiatorGains, z, f):
     return v
 
 
-def update(gains: DifferentiatorGains, state: DifferentiatorState, f, dt) -> DifferentiatorState:
+def update(
+    gains: DifferentiatorGains, state: DifferentiatorState, f, dt, t=None
+) -> DifferentiatorState:
     """One sample: the explicit Euler step over ``dt`` (with the Livne-Levant Taylor terms when
-    ``gains.taylor``) driven by the new sample ``f``."""
+    ``gains.taylor``) driven by the new sample ``f``. ``t`` (optional, the unbatched time of
+    the call): the velocities are computed once into a buffer (``sim.fusion.materialize``)."""
     z = state.z
     n = gains.order
     f = jnp.asarray(f, z.dtype)
     v = _velocities(gains, z, f)
+    if t is not None:
+        v = materialize(v, t)
     new = []
     for i in range(n + 1):
         zi = z[..., i] + dt * v[i]

@@ -151,15 +151,15 @@ def _step(gains: AttitudeGains, model, state: AttitudeState, t, y, ref, dt, *, c
     )  # fmt: skip
     zdd = None if gains.r == 2 else state.zd.z[:, 1]  # Z̈ estimated from the measured Ż
     u_s, _, _ = tvhosm.evaluate(gains.law, state.law, clock.t, _xi(gains, z, zdot, zdd))
-    cmd = dif.update(_cmd_gains(gains), state.cmd, ref, dt)
+    cmd = dif.update(_cmd_gains(gains), state.cmd, ref, dt, t=clock.t)
     if gains.r == 2:  # case 1: M = B⁻¹(−Ξ + u_s), eq. (32) with (46)
         moment = tvhosm.decoupling_control(u_s, xi_term, b)
         return moment, state.replace(cmd=cmd)
     u_virtual = u_s - state.xi.z[:, 1]  # Ũ = −Ξ̇ + u_s (B_n = I)
     law = tvhosm.integrate_virtual(state.law, u_virtual, dt)
     moment = tvhosm.decoupling_control(law.integral, None, b)  # M = I R⁻¹ M̃, eq. (50)
-    zd = dif.update(_z_gains(gains), state.zd, zdot, dt)
-    xs = dif.update(_xi_gains(gains), state.xi, xi_term, dt)
+    zd = dif.update(_z_gains(gains), state.zd, zdot, dt, t=clock.t)
+    xs = dif.update(_xi_gains(gains), state.xi, xi_term, dt, t=clock.t)
     return moment, state.replace(law=law, cmd=cmd, zd=zd, xi=xs)
 
 
