@@ -7,7 +7,9 @@ horizon); the trajectory is logged only when asked, every ``log_every`` steps.
 
 A sample whose state becomes non-finite or leaves ``plant.within_bounds`` is frozen at its last good
 state and its ``fail_step`` records the step that failed (−1: never failed). Its metrics cover only
-the steps before the failure; statistics must count it as a failure, never average it in.
+the steps before the failure; statistics must count it as a failure, never average it in. (Its
+input and the floating-point part of its controller state are frozen too; the controller's integer
+bookkeeping, such as an update schedule, runs on.)
 
 The plant state may be any pytree (``plant.project``, when given, is applied after every
 integration step). The controller sees the exact time of each sample: ``t = k·dt`` from the integer
@@ -92,6 +94,21 @@ class Trajectory:
 
 def _tree_where(cond, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(cond, a, b), new, old)
+
+
+def _freeze_controller(alive, new, old):
+    """The controller state of a failed sample: its floating-point leaves frozen, its integer
+    and boolean leaves (schedules: ``compose.every``'s and ``cascade``'s next-update sample)
+    running on. Those depend on the clock only, so they stay unbatched under ``vmap`` and a
+    scheduled update stays a ``cond`` that runs only when due, instead of a select that computes
+    the update at every step (RLV: the guidance at every 0.5 ms step instead of every 0.1 s).
+    A failed sample's controller is never read again (its input and state are frozen), and an
+    integer cannot carry a NaN into a gradient."""
+
+    def freeze(a, b):
+        return jnp.where(alive, a, b) if jnp.issubdtype(jnp.result_type(a), jnp.inexact) else a
+
+    return jax.tree_util.tree_map(freeze, new, old)
 
 
 def _all_finite(x):
@@ -247,7 +264,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         u_new, astate_new = plant.actuate(t, u_cmd, astate, p)
         alive = fail < 0
         log_cstate = cstate
-        cstate = _tree_where(alive, cstate_new, cstate)
+        cstate = _freeze_controller(alive, cstate_new, cstate)
         astate = _tree_where(alive, astate_new, astate)
         u = jnp.where(alive, u_new, u)
         held = (jnp.where(alive, u_cmd, jnp.zeros_like(u_cmd)), astate)
