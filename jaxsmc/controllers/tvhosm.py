@@ -171,19 +171,35 @@ def polynomial(xi0, t, tf):
     tf = jnp.broadcast_to(tf, batch)
     xi0 = jnp.broadcast_to(xi0, batch + (r,))
     tau = jnp.clip(t / tf, 0.0, 1.0)
-    pw = [jnp.ones_like(tau)]
+    pw = [jnp.ones_like(tau)]  # τ^n, n = 0..2r−1
     for _ in range(2 * r - 1):
         pw.append(pw[-1] * tau)
-    pw = jnp.stack(pw, axis=-1)  # (..., 2r): τ^n
-    tfp = [jnp.ones_like(tf)]
+    tfp = [jnp.ones_like(tf)]  # tf^q, q = 0..r
     for _ in range(r):
         tfp.append(tfp[-1] * tf)
-    tfp = jnp.stack(tfp, axis=-1)  # (..., r+1): tf^q
-    d = jnp.asarray(_tables(r), dtype)
-    phi = jnp.einsum("mln,...n->...ml", d, pw)  # φ_l^(m)(τ)
-    z = xi0 * tfp[..., :r]  # ξ_l(0) tf^l
-    p = jnp.einsum("...ml,...l->...m", phi, z) / tfp  # · tf^(−m)
+    # p^(m) = tf^(−m) Σ_l ξ_l(0) tf^l φ_l^(m)(τ), φ_l^(m)(τ) = Σ_n D[m, l, n] τ^n: written out over
+    # the constant table's nonzero entries (an einsum became a small matrix product, which
+    # XLA:CPU runs as a kernel of its own: docs/performance.md, "Session 16").
+    d = _tables(r)
+    z = [xi0[..., q] * tfp[q] for q in range(r)]  # ξ_l(0) tf^l
+    p = []
+    for m in range(r + 1):
+        terms = [z[q] * _weighted_sum(d[m, q], pw) for q in range(r) if np.any(d[m, q] != 0.0)]
+        pm = terms[0] if terms else jnp.zeros_like(tau)
+        for term in terms[1:]:
+            pm = pm + term
+        p.append(pm / tfp[m])
+    p = jnp.stack(p, axis=-1)
     return jnp.where((t < tf)[..., None], p, jnp.zeros_like(p))
+
+
+def _weighted_sum(coeffs, values):
+    """Σ_n coeffs[n]·values[n] over the nonzero constant coefficients (at least one)."""
+    out = None
+    for c, v in zip(coeffs, values, strict=True):
+        if c != 0.0:
+            out = float(c) * v if out is None else out + float(c) * v
+    return out
 
 
 def sliding_variable(c, xi, pd):
