@@ -5,6 +5,7 @@ on the position error commands a velocity, an inner PI law on the velocity error
 """
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import jaxsmc as js
 from jaxsmc.controllers.compose import CascadeGains, cascade, every
 from jaxsmc.metrics import IntegralErrors
 from jaxsmc.pytree import pytree_dataclass
+from jaxsmc.sim import batch
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.system import Controller
 
@@ -141,6 +143,41 @@ def test_every_holds_its_output_and_equals_the_slower_loop():
         np.testing.assert_allclose(u, fast.u_cmd[j], rtol=1e-6, err_msg=f"sample {j}")
     with pytest.raises(ValueError, match="positive whole number"):
         every(toy.SMC, 0)
+
+
+def _conds_in_loops(jaxpr, in_loop=False):
+    """How many cond equations sit inside a scan's body, at any depth."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        n += eqn.primitive.name == "cond" and in_loop
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            n += _conds_in_loops(sub, in_loop or eqn.primitive.name == "scan")
+    return n
+
+
+def test_scheduled_update_stays_a_cond_in_a_batch_with_failures():
+    """In a vmapped rollout the schedule of every() stays unbatched, so its update is a cond
+    that runs only when due, not a select that computes it at every step: the rollout freezes a
+    failed sample's floating-point controller state only (with the whole state frozen the
+    schedule was batched and the cond became a select). A batch in which samples diverge gives
+    each sample the results of its own run."""
+    idx = jnp.arange(8)
+
+    def conds(ctrl):
+        sc = toy.scenario(controller=ctrl, controllers=(), t_final=0.4)
+        run = lambda i: batch.batch_rollout(sc, toy.unstable_sampler, jax.random.key(3), i)  # noqa: E731
+        return sc, _conds_in_loops(jax.make_jaxpr(run)(idx).jaxpr)
+
+    sc, n_every = conds(every(toy.SMC, 4))
+    assert n_every == conds(toy.SMC)[1] + 1  # the progress tick's, and every()'s own
+    res, _ = batch.batch_rollout(sc, toy.unstable_sampler, jax.random.key(3), idx)
+    fail = np.asarray(res.fail_step)
+    assert np.any(fail >= 0) and np.any(fail < 0)  # both kinds of sample in the batch
+    for i in range(8):
+        alone = js.simulate(batch.draw(sc, toy.unstable_sampler, jax.random.key(3), i), None)
+        assert alone.fail_step == fail[i]
+        for k, v in alone.metrics.items():
+            np.testing.assert_allclose(np.asarray(res.metrics[k])[i], v, rtol=1e-5, atol=0)
 
 
 def test_mpc_updates_every_ts_on_every():
