@@ -98,12 +98,13 @@ def _tree_where(cond, new, old):
 
 def _freeze_controller(alive, new, old):
     """The controller state of a failed sample: its floating-point leaves frozen, its integer
-    and boolean leaves (schedules: ``compose.every``'s and ``cascade``'s next-update sample)
-    running on. Those depend on the clock only, so they stay unbatched under ``vmap`` and a
-    scheduled update stays a ``cond`` that runs only when due, instead of a select that computes
-    the update at every step (RLV: the guidance at every 0.5 ms step instead of every 0.1 s).
-    A failed sample's controller is never read again (its input and state are frozen), and an
-    integer cannot carry a NaN into a gradient."""
+    and boolean leaves running on. A schedule (``compose.every``'s and ``cascade``'s next-update
+    sample) depends on the clock alone, so it then stays unbatched under ``vmap`` and a scheduled
+    update stays a ``cond`` that runs only when due, not a select that computes the update at
+    every step (RLV: the guidance at every 0.5 ms step instead of every 0.1 s; the arm's MPC at
+    every 1 ms instead of every 10 ms). Nothing reads a failed sample's controller but the log
+    rows after its ``fail_step`` (its input and plant state are frozen), and an integer cannot
+    carry a NaN into a gradient."""
 
     def freeze(a, b):
         return jnp.where(alive, a, b) if jnp.issubdtype(jnp.result_type(a), jnp.inexact) else a
