@@ -23,7 +23,10 @@ def materialize(tree, t):
     ``vmap`` t must stay unbatched, as the rollout's is, else the cond becomes a select and fuses
     again (still correct, without the boundary). Jittable, differentiable, vmappable. Use it only
     where a measurement shows a gain: each boundary is a kernel and a buffer of its own (on the
-    RLV plant +68 % sample-steps per CPU-second; on the hypersonic plant −1 %)."""
+    RLV plant +68 % sample-steps per CPU-second; on the hypersonic plant −1 %). What is computed
+    from ``tree`` can change in its last bits: XLA:CPU rounds an expression fused across the
+    boundary differently from the same expression split at a buffer (the RLV's differentiator,
+    docs/performance.md, "Session 16")."""
     return jax.lax.cond(
         jnp.asarray(t) > -jnp.inf,
         lambda a: a,
