@@ -163,13 +163,12 @@ def test_scheduled_update_stays_a_cond_in_a_batch_with_failures():
     each sample the results of its own run."""
     idx = jnp.arange(8)
 
-    def conds(ctrl):
-        sc = toy.scenario(controller=ctrl, controllers=(), t_final=0.4)
+    def conds(sc):
         run = lambda i: batch.batch_rollout(sc, toy.unstable_sampler, jax.random.key(3), i)  # noqa: E731
-        return sc, _conds_in_loops(jax.make_jaxpr(run)(idx).jaxpr)
+        return _conds_in_loops(jax.make_jaxpr(run)(idx).jaxpr)
 
-    sc, n_every = conds(every(toy.SMC, 4))
-    assert n_every == conds(toy.SMC)[1] + 1  # the progress tick's, and every()'s own
+    sc = toy.scenario(controller=every(toy.SMC, 4), controllers=(), t_final=0.4)
+    assert conds(sc) == conds(sc.replace(controller=toy.SMC)) + 1  # the tick's and every()'s
     res, _ = batch.batch_rollout(sc, toy.unstable_sampler, jax.random.key(3), idx)
     fail = np.asarray(res.fail_step)
     assert np.any(fail >= 0) and np.any(fail < 0)  # both kinds of sample in the batch

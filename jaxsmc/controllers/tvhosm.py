@@ -185,9 +185,7 @@ def polynomial(xi0, t, tf):
     p = []
     for m in range(r + 1):
         terms = [z[q] * _weighted_sum(d[m, q], pw) for q in range(r) if np.any(d[m, q] != 0.0)]
-        pm = terms[0] if terms else jnp.zeros_like(tau)
-        for term in terms[1:]:
-            pm = pm + term
+        pm = sum(terms[1:], terms[0]) if terms else jnp.zeros_like(tau)
         p.append(pm / tfp[m])
     p = jnp.stack(p, axis=-1)
     return jnp.where((t < tf)[..., None], p, jnp.zeros_like(p))
