@@ -65,6 +65,7 @@ from jaxsmc.pytree import (
     pytree_dataclass,
     static_field,
 )
+from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.system import Plant
 
 __all__ = [
@@ -439,7 +440,9 @@ class TrackingTerms:
 
 def tracking_terms(model: LVParams, t, y, ref: Reference) -> TrackingTerms:
     """Eq. (6)/(9) terms at the measured state ``y`` = x; ω = Z⁻¹ x2 is measured directly."""
-    trig = _trig(y)
+    # Into a buffer: the laws read the trig through x2, f1, G, G⁻¹ and Gᵀ, and XLA:CPU recomputed
+    # sin/cos in each consumer's kernel (14 transcendentals where 4 are needed; +17 %).
+    trig = materialize(_trig(y), t)
     w = y[3:]
     j, _ = inertia(t, model)
     f1 = _zdot_omega(trig, w) + _z_apply(trig, _gyroscopic(w, j))
