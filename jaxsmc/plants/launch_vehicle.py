@@ -33,6 +33,7 @@ import numpy as np
 
 from jaxsmc.plants.lv_disturbance import Disturbance
 from jaxsmc.plants.lv_disturbance import torque as disturbance_torque
+from jaxsmc.plants.lv_disturbance import torques as disturbance_torques
 from jaxsmc.plants.lv_engines import (
     ALLOCATION,
     ALLOCATION_PINV,
@@ -104,6 +105,7 @@ __all__ = [
     "euler_rates",
     "dynamics",
     "forcing",
+    "stage_forcing",
     "error",
     "command",
     "within_bounds",
@@ -308,6 +310,13 @@ def forcing(t, p: LVParams):
     return j, j_dot, disturbance_torque(t, p.disturbance)
 
 
+def stage_forcing(t, offsets, p: LVParams):
+    """``forcing(t + δ, p)`` for each δ of ``offsets`` (``Plant.stage_forcing``), to rounding: D's
+    harmonics by angle addition from t (``lv_disturbance.torques``)."""
+    torque = disturbance_torques(t, offsets, p.disturbance)
+    return tuple((*inertia(t + o, p), d) for o, d in zip(offsets, torque, strict=True))
+
+
 def dynamics(t, x, u, p: LVParams, f=None):
     """ẋ of eqs. (3)-(4); ``u`` = δ_f (rad), the applied equivalent deflection; ``f``:
     ``forcing(t, p)`` when already evaluated."""
@@ -351,6 +360,7 @@ PLANT = Plant(
     name="launch-vehicle",
     dynamics=dynamics,
     forcing=forcing,
+    stage_forcing=stage_forcing,
     error=error,
     actuate=actuate,
     actuator_init=actuator_init,

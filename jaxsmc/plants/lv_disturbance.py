@@ -41,8 +41,9 @@ from jaxsmc.pytree import (
     pytree_dataclass,
     static_field,
 )
+from jaxsmc.sim.fusion import materialize
 
-__all__ = ["Disturbance", "torque"]
+__all__ = ["Disturbance", "torque", "torques"]
 
 
 def _vec(*values):
@@ -108,4 +109,46 @@ def torque(t, d: Disturbance):
         q = d.q_max * jnp.square(jnp.maximum(1.0 - tau * tau, 0.0))
         coeff = d.cm + _harmonic(d.gust_sin, d.gust_cos, d.gust_freq, t)
         out = out + (q * d.ref_area * d.ref_length) * coeff
+    return out
+
+
+def _rotate(s0, c0, w, o):
+    """(sin w(t + δ), cos w(t + δ)) from (sin wt, cos wt) by angle addition."""
+    if o == 0.0:
+        return s0, c0
+    so, co = jnp.sin(w * o), jnp.cos(w * o)
+    return s0 * co + c0 * so, c0 * co - s0 * so
+
+
+def torques(t, offsets, d: Disturbance):
+    """D(t + δ) for each δ of ``offsets`` (the integrator's stage offsets), equal to
+    ``torque(t + δ, d)`` up to rounding: the slosh and gust harmonics by angle addition and the
+    slosh decay as e^(−ζw(t+δ)) = e^(−ζwt) e^(−ζwδ). A step evaluates their transcendentals once,
+    at t, into buffers that every stage reads (``materialize``: fused into each stage's kernel
+    they were evaluated once per stage again); those of wδ and ζwδ do not change over a run, and
+    XLA hoists them out of the loop."""
+    rate = -d.slosh_damping * d.slosh_freq
+    base = {}
+    if d.slosh:
+        w = d.slosh_freq
+        base["slosh"] = (jnp.exp(rate * t), jnp.sin(w * t), jnp.cos(w * t))
+    if d.aero:
+        base["gust"] = (jnp.sin(d.gust_freq * t), jnp.cos(d.gust_freq * t))
+    base = materialize(base, t)
+    out = []
+    for o in offsets:
+        s = t + o
+        torque = d.amp * jnp.sin(d.freq * s + d.phase)
+        if d.slosh:
+            decay, s0, c0 = base["slosh"]
+            sn, cs = _rotate(s0, c0, d.slosh_freq, o)
+            e = decay if o == 0.0 else decay * jnp.exp(rate * o)
+            torque = torque + e * (d.slosh_sin * sn + d.slosh_cos * cs)
+        if d.aero:
+            sn, cs = _rotate(*base["gust"], d.gust_freq, o)
+            tau = (s - d.t_max_q) / d.q_width
+            q = d.q_max * jnp.square(jnp.maximum(1.0 - tau * tau, 0.0))
+            coeff = d.cm + (d.gust_sin * sn + d.gust_cos * cs)
+            torque = torque + (q * d.ref_area * d.ref_length) * coeff
+        out.append(torque)
     return out

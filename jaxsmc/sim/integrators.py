@@ -76,11 +76,17 @@ INTEGRATOR_FNS = {"rk4": rk4, "euler": euler}
 INCREMENT_FNS = {"rk4": rk4_increment, "euler": euler_increment}
 
 
+def stage_offsets(integrator: str, dt) -> tuple:
+    """The offsets δ from the step's start t of ``stage_times``: t + δ is each stage time."""
+    if integrator == "rk4":
+        return (0.0, 0.5 * dt, dt)
+    if integrator == "euler":
+        return (0.0,)
+    raise ValueError(f"integrator must be one of {sorted(INTEGRATOR_FNS)}, got {integrator!r}")
+
+
 def stage_times(integrator: str, t, dt) -> tuple:
     """The distinct times at which ``integrator`` evaluates the dynamics over [t, t + dt], computed
     exactly as the integrator computes them (so a forcing evaluated there is the same bits)."""
-    if integrator == "rk4":
-        return (t, t + 0.5 * dt, t + dt)
-    if integrator == "euler":
-        return (t,)
-    raise ValueError(f"integrator must be one of {sorted(INTEGRATOR_FNS)}, got {integrator!r}")
+    offsets = stage_offsets(integrator, dt)
+    return (t,) + tuple(t + d for d in offsets[1:])

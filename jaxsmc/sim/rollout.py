@@ -32,7 +32,7 @@ import numpy as np
 from jaxsmc.metrics import streaming
 from jaxsmc.sim import progress
 from jaxsmc.sim.fusion import materialize
-from jaxsmc.sim.integrators import INCREMENT_FNS, compensated_add, stage_times
+from jaxsmc.sim.integrators import INCREMENT_FNS, compensated_add, stage_offsets, stage_times
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Clock
 
@@ -203,6 +203,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
         # The plant's time-only inputs at the step's stage times (None: the plant has none).
         if plant.forcing is None:
             return None
+        if plant.stage_forcing is not None:
+            return tuple(plant.stage_forcing(time(k), stage_offsets(sc.integrator, dt), p))
         return tuple(plant.forcing(s, p) for s in stage_times(sc.integrator, time(k), dt))
 
     def measure(k, x):

@@ -55,6 +55,12 @@ class Plant:
       ``forcing(t, p)`` itself when called with four arguments). On XLA:CPU this stops the
       time-only terms (sin ωt, ...) from being re-evaluated inside every kernel that reads them
       (docs/performance.md, "Performance II").
+    - ``stage_forcing(t, offsets, p) -> (f, ...)`` (optional, with ``forcing``): ``forcing(t + δ,
+      p)`` for each δ of ``offsets`` (Python floats, ``integrators.stage_offsets``: the step's
+      stage times are t + δ), equal to it up to rounding. For a plant that can get the later
+      stages from the first more cheaply than by evaluating each (harmonics by angle addition,
+      e^(−a(t+δ)) = e^(−at) e^(−aδ)); when set, the rollout calls it once per step instead of
+      ``forcing`` at each stage time.
     - ``compensated`` (default False): add each step's increment to the state by compensated
       (Kahan) summation, carrying the rounding error of x + Δx into the next step. For states
       much larger than their change per step: in float32 the RLV's V ≈ 2.4e4 ft/s changes by
@@ -80,6 +86,7 @@ class Plant:
     state_names: tuple[str, ...] = ()
     project: Callable[..., Any] | None = None
     forcing: Callable[..., Any] | None = None
+    stage_forcing: Callable[..., Any] | None = None
     compensated: bool = False
 
 
