@@ -30,6 +30,7 @@ from jaxsmc.pytree import (
     check_shape,
     pytree_dataclass,
 )
+from jaxsmc.sim.fastmath import sincos
 
 __all__ = [
     "ENGINE_NAMES",
@@ -282,7 +283,7 @@ def faulted_deflections(t, delta_eng, sched: FaultSchedule):
     kind = jnp.where(t >= sched.onset, sched.kind, NONE)
     rho = jnp.where(kind == LOSS, sched.efficiency, jnp.where(kind == FLOAT, 0.0, 1.0))
     theta = jnp.where(
-        kind == BIAS, sched.bias + sched.amp * jnp.sin(sched.freq * t + sched.phase), 0.0
+        kind == BIAS, sched.bias + sched.amp * sincos(sched.freq * t + sched.phase)[0], 0.0
     )
     return rho * delta_eng + theta, kind == STUCK
 
