@@ -66,6 +66,7 @@ from jaxsmc.pytree import (
     pytree_dataclass,
     static_field,
 )
+from jaxsmc.sim.fastmath import sincos
 from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.system import Plant
 
@@ -234,7 +235,9 @@ def control_effectiveness(p: LVParams):
 
 
 def _trig(x):
-    return jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
+    sphi, cphi = sincos(x[0])
+    spsi, cpsi = sincos(x[1])
+    return sphi, cphi, spsi, cpsi
 
 
 def kinematics_matrix(omega_att):
