@@ -41,6 +41,7 @@ from jaxsmc.pytree import (
     pytree_dataclass,
     static_field,
 )
+from jaxsmc.sim.fastmath import sincos
 from jaxsmc.sim.fusion import materialize
 
 __all__ = ["Disturbance", "torque", "torques"]
@@ -130,10 +131,9 @@ def torques(t, offsets, d: Disturbance):
     rate = -d.slosh_damping * d.slosh_freq
     base = {}
     if d.slosh:
-        w = d.slosh_freq
-        base["slosh"] = (jnp.exp(rate * t), jnp.sin(w * t), jnp.cos(w * t))
+        base["slosh"] = (jnp.exp(rate * t), *sincos(d.slosh_freq * t))
     if d.aero:
-        base["gust"] = (jnp.sin(d.gust_freq * t), jnp.cos(d.gust_freq * t))
+        base["gust"] = sincos(d.gust_freq * t)
     base = materialize(base, t)
     out = []
     for o in offsets:
