@@ -21,7 +21,7 @@ from jaxsmc.sim import batch
 from jaxsmc.sim.batch import run_batch
 from jaxsmc.sim.fastmath import EXACT_RANGE, MAX_ABS_ERROR, sincos
 from jaxsmc.sim.fusion import materialize
-from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_times
+from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_offsets, stage_times
 from jaxsmc.sim.rollout import _all_finite, rollout
 
 KEY = jax.random.key(11)
@@ -152,7 +152,8 @@ def test_forcing_gives_the_dynamics_exactly_and_at_the_integrators_stage_times(n
 @pytest.mark.parametrize("name", ["lv-multi-fault", "flexarm-tracking"])
 def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
     """The rollout with the hook against the same plant without it (forcing computed inside
-    ``dynamics``): only the kernel boundaries differ, so in float64 the metrics agree to rounding.
+    ``dynamics``): only the kernel boundaries differ (and the launch vehicle's angle addition,
+    ``stage_forcing``), so in float64 the metrics agree to rounding.
     Forcing from the wrong step (k instead of k + 1) moves them by 1e-5 (lv) to 1e-4 (arm) and
     fails this."""
     from benchmarks.harness import BENCH_METRICS, draw_batch
@@ -168,6 +169,93 @@ def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
     for key in ("iae", "ise", "peak"):
         a, b = (np.asarray(r.metrics[key]) for r in got)
         assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(a)), key
+
+
+def test_lv_stage_forcing_is_the_forcing_at_each_stage_time():
+    """The launch vehicle's ``stage_forcing`` (D's harmonics by angle addition from the step's
+    start; sloshing and aerodynamics on, as the sampler draws them) against ``forcing`` at each
+    stage time, t up to 80 s. Float64: to 1e-12 of max |D|. Float32: against float64 on the same
+    float32 inputs it errs no more than the direct form does (both round w·t, ~1e-5 rad at
+    w t ≈ 330 rad) plus a few ulp. The offsets' order matters (the wrong δ fails this);
+    ``fast_math=False`` gives the stage times' forcing bit for bit."""
+    sc = batch.draw(scenarios.get("lv-multi-fault"), scenarios.sampler("lv-multi-fault"), KEY, 5)
+    p32 = sc.astype(jnp.float32).params
+    assert p32.fast_math and p32.disturbance.slosh and p32.disturbance.aero
+    offsets = stage_offsets("rk4", sc.dt)
+
+    def pair(p, t):
+        fast = lv.stage_forcing(t, offsets, p)
+        direct = tuple(lv.forcing(s, p) for s in stage_times("rk4", t, sc.dt))
+        return fast, direct
+
+    for t in (0.0, 12.3456789, 49.5, 80.0):
+        t32 = jnp.asarray(t, jnp.float32)
+        fast, direct = pair(p32, t32)
+        with jax.enable_x64(True):
+            p64 = jax.tree_util.tree_map(
+                lambda a: (
+                    jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a
+                ),
+                p32,
+            )
+            fast64, exact = pair(p64, jnp.asarray(t32, jnp.float64))
+            scale = max(float(jnp.max(jnp.abs(e[2]))) for e in exact)
+            for g, e in zip(fast64, exact, strict=True):
+                assert float(jnp.max(jnp.abs(g[2] - e[2]))) <= 1e-12 * scale
+            for g, d, e in zip(fast, direct, exact, strict=True):
+                np.testing.assert_array_equal(g[0], d[0])  # J(t), J̇(t): evaluated directly
+                np.testing.assert_array_equal(g[1], d[1])
+                err_fast = float(jnp.max(jnp.abs(g[2].astype(jnp.float64) - e[2])))
+                err_direct = float(jnp.max(jnp.abs(d[2].astype(jnp.float64) - e[2])))
+                bound = 2.0 * err_direct + 8 * 2.0**-24 * scale
+                assert err_fast <= bound, (t, err_fast, err_direct)
+            # The last stage's δ for the first: D moves ~5e-4 of itself over one 1 ms step.
+            swapped = lv.stage_forcing(t32, offsets[::-1], p32)[0][2].astype(jnp.float64)
+            assert float(jnp.max(jnp.abs(swapped - exact[0][2]))) > 10 * bound
+    plain = p32.replace(fast_math=False)
+    t = jnp.asarray(12.3456789, jnp.float32)
+    for g, w in zip(
+        lv.stage_forcing(t, offsets, plain),
+        (lv.forcing(s, plain) for s in stage_times("rk4", t, sc.dt)),
+        strict=True,
+    ):
+        for a, b in zip(g, w, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():
+    """The launch vehicle's float32 fast path (its default) against ``fast_math=False``: the
+    attitude trig and the bias faults within the polynomial's bound; the option reaches the
+    compiled program (plant and controller model each); through the faulted, adaptive
+    super-twisting loop the same fail steps and metrics within 1e-4 of the batch's largest value;
+    sample i alone equals sample i in the batch."""
+    sc = scenarios.get("lv-multi-fault", t_final=1.0)
+    samp = scenarios.sampler("lv-multi-fault")
+    assert sc.params.fast_math and sc.model.fast_math
+    x = jnp.asarray(np.random.default_rng(5).uniform(-7.0, 7.0, size=(4096, 6)), jnp.float32)
+    fast = jax.vmap(lambda xx: lv._trig(xx, True))(x)
+    slow = jax.vmap(lambda xx: lv._trig(xx, False))(x)
+    for f, g in zip(fast, slow, strict=True):
+        assert 0.0 < float(jnp.max(jnp.abs(f - g))) <= 2 * MAX_ABS_ERROR
+    sched = lv.FaultSchedule.of(lv.bias("core1", 0.0, 2.0, 3.0, 0.7, onset=0.0))
+    t = jnp.linspace(0.0, 80.0, 4001, dtype=jnp.float32)
+    delta = jnp.zeros(8, jnp.float32)
+    bias = [
+        jax.vmap(lambda tt, f=f: lv.faulted_deflections(tt, delta, sched, f)[0])(t)
+        for f in (True, False)
+    ]
+    # The same argument in both: amp · (sin error) plus one rounding of the product.
+    amp = np.radians(2.0)
+    assert 0.0 < float(jnp.max(jnp.abs(bias[0] - bias[1]))) <= amp * (2 * MAX_ABS_ERROR + 2.0**-23)
+    plain = sc.replace(
+        params=sc.params.replace(fast_math=False), model=sc.model.replace(fast_math=False)
+    )
+    plant_only = sc.replace(model=plain.model)
+    sines = [
+        jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
+    ]
+    assert sines[0] < sines[1] < sines[2], sines
+    _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-4, alone=5)
 
 
 def test_materialize_is_the_identity_under_jit_vmap_and_grad():

@@ -142,7 +142,11 @@ class LVParams:
     t_final < 15 s, see ``jaxsmc.scenarios.launch_vehicle.onset_window``); ``limit_engines``
     (static) switches on the gimbal stop ``max_deflection`` and slew limit ``max_rate`` of every
     engine (when on: ±10°, 20°/s, typical of large gimballed engines); ``psi_limit``/``rate_bound``
-    bound the valid state (Z is singular at ψ = 90°).
+    bound the valid state (Z is singular at ψ = 90°). ``fast_math`` (static, default True): in
+    float32, sin/cos of the attitude angles, of the bias faults and of D's slosh and gust harmonics
+    from ``jaxsmc.sim.fastmath.sincos`` (within 2·2⁻²⁴ of the exact values), and D at the RK4
+    stage times by angle addition from the step's start (``stage_forcing``); ``False``: jnp.sin,
+    jnp.cos and D evaluated at each stage time. Float64 uses jnp.sin/jnp.cos either way.
     """
 
     r: float = 3.47
@@ -162,6 +166,7 @@ class LVParams:
     psi_limit: float = math.radians(80.0)
     rate_bound: float = 1.0
     limit_engines: bool = static_field(False)
+    fast_math: bool = static_field(True)
 
     def validate(self) -> LVParams:
         for name, cls in (("faults", FaultSchedule), ("disturbance", Disturbance)):
@@ -234,10 +239,10 @@ def control_effectiveness(p: LVParams):
     return -p.thrust * jnp.stack([jnp.asarray(4.0 * p.R + 2.0 * p.r), arm, arm])
 
 
-def _trig(x):
-    sphi, cphi = sincos(x[0])
-    spsi, cpsi = sincos(x[1])
-    return sphi, cphi, spsi, cpsi
+def _trig(x, fast=False):
+    if fast:
+        return (*sincos(x[0]), *sincos(x[1]))
+    return jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
 
 
 def kinematics_matrix(omega_att):
@@ -315,7 +320,10 @@ def forcing(t, p: LVParams):
 
 def stage_forcing(t, offsets, p: LVParams):
     """``forcing(t + δ, p)`` for each δ of ``offsets`` (``Plant.stage_forcing``), to rounding: D's
-    harmonics by angle addition from t (``lv_disturbance.torques``)."""
+    harmonics by angle addition from t (``lv_disturbance.torques``); with ``fast_math`` off,
+    ``forcing`` at each stage time."""
+    if not p.fast_math:
+        return tuple(forcing(t + o, p) for o in offsets)
     torque = disturbance_torques(t, offsets, p.disturbance)
     return tuple((*inertia(t + o, p), d) for o, d in zip(offsets, torque, strict=True))
 
@@ -328,7 +336,7 @@ def dynamics(t, x, u, p: LVParams, f=None):
     moment = control_effectiveness(p) * u + torque
     moment = moment - p.jdot_gain * j_dot * w
     w_dot = _gyroscopic(w, j) + moment / j
-    return jnp.concatenate([_z_apply(_trig(x), w), w_dot])
+    return jnp.concatenate([_z_apply(_trig(x, p.fast_math), w), w_dot])
 
 
 def error(x, ref, p):
@@ -356,7 +364,7 @@ def actuator_init(p: LVParams, x0):
 def actuate(t, u_cmd, astate, p: LVParams):
     """Allocate the commanded δ to the engines, apply their faults (and limits): (δ_f, state)."""
     limits = (p.max_deflection, p.max_rate) if p.limit_engines else None
-    return engine_step(t, u_cmd, astate, p.faults, limits)
+    return engine_step(t, u_cmd, astate, p.faults, limits, fast=p.fast_math)
 
 
 PLANT = Plant(
@@ -455,7 +463,7 @@ def tracking_terms(model: LVParams, t, y, ref: Reference) -> TrackingTerms:
     """Eq. (6)/(9) terms at the measured state ``y`` = x; ω = Z⁻¹ x2 is measured directly."""
     # Into a buffer: the laws read the trig through x2, f1, G, G⁻¹ and Gᵀ, and XLA:CPU recomputed
     # sin/cos in each consumer's kernel (14 transcendentals where 4 are needed; +17 %).
-    trig = materialize(_trig(y), t)
+    trig = materialize(_trig(y, model.fast_math), t)
     w = y[3:]
     j, _ = inertia(t, model)
     f1 = _zdot_omega(trig, w) + _z_apply(trig, _gyroscopic(w, j))

@@ -127,7 +127,8 @@ def torques(t, offsets, d: Disturbance):
     slosh decay as e^(−ζw(t+δ)) = e^(−ζwt) e^(−ζwδ). A step evaluates their transcendentals once,
     at t, into buffers that every stage reads (``materialize``: fused into each stage's kernel
     they were evaluated once per stage again); those of wδ and ζwδ do not change over a run, and
-    XLA hoists them out of the loop."""
+    XLA hoists them out of the loop. In float32 each pair at t comes from ``fastmath.sincos``.
+    ``LVParams.fast_math`` selects this form (``launch_vehicle.stage_forcing``)."""
     rate = -d.slosh_damping * d.slosh_freq
     base = {}
     if d.slosh:

@@ -278,26 +278,31 @@ def equivalent(delta_eng):
     return jnp.asarray(ALLOCATION, dtype=delta_eng.dtype) @ delta_eng
 
 
-def faulted_deflections(t, delta_eng, sched: FaultSchedule):
-    """Per-engine eq. (7): ρ ⊙ δ_eng + θ(t), and the mask of engines locked in place at ``t``."""
+def _sin(x, fast):
+    return sincos(x)[0] if fast else jnp.sin(x)
+
+
+def faulted_deflections(t, delta_eng, sched: FaultSchedule, fast=False):
+    """Per-engine eq. (7): ρ ⊙ δ_eng + θ(t), and the mask of engines locked in place at ``t``;
+    ``fast``: the bias faults' sine from ``fastmath.sincos`` (float32; ``LVParams.fast_math``)."""
     kind = jnp.where(t >= sched.onset, sched.kind, NONE)
     rho = jnp.where(kind == LOSS, sched.efficiency, jnp.where(kind == FLOAT, 0.0, 1.0))
     theta = jnp.where(
-        kind == BIAS, sched.bias + sched.amp * sincos(sched.freq * t + sched.phase)[0], 0.0
+        kind == BIAS, sched.bias + sched.amp * _sin(sched.freq * t + sched.phase, fast), 0.0
     )
     return rho * delta_eng + theta, kind == STUCK
 
 
-def engine_step(t, delta, state: EngineState, sched: FaultSchedule, limits=None):
+def engine_step(t, delta, state: EngineState, sched: FaultSchedule, limits=None, fast=False):
     """Command ``delta`` (3 equivalent channels) to the engines at sample time ``t``.
 
     Returns (δ_f, new state), δ_f = A δ_eng,f the equivalent deflection the vehicle feels.
     ``limits`` = (max_deflection, max_rate) applies each engine's gimbal stop and slew-rate limit to
     its (faulted) motion since the previous sample; None: ideal actuators (the paper's).
     A locked engine keeps the deflection it had at the previous sample, i.e. the last one before
-    the onset.
+    the onset. ``fast``: see ``faulted_deflections``.
     """
-    target, locked = faulted_deflections(t, allocate(delta), sched)
+    target, locked = faulted_deflections(t, allocate(delta), sched, fast)
     if limits is not None:
         max_deflection, max_rate = limits
         step = max_rate * (t - state.time)
