@@ -206,8 +206,11 @@ def _digest(tr) -> str:
 #: log_every=1)`` (float32, this venv's jax 0.10.2 on the 2-core x86 CPU). Recorded with the code
 #: before issue 14, and recorded again when Performance II moved XLA's kernel boundaries (the
 #: carried reference and plant forcing, the arm's angle-addition disturbance: a last-bit change,
-#: docs/performance.md); the explicit laws were not touched by either. Regenerate with the same
-#: digest on the commit before when jax or XLA changes.
+#: docs/performance.md); the explicit laws were not touched by either. The launch vehicle's
+#: float32 fast path (``LVParams.fast_math``, session 17) moved the 22 s run's digest; with
+#: ``fast_math=False`` that run still gives the earlier 9a2b1abaab327200bf79 (checked when it was
+#: recorded), and the 0.4 s runs did not move. Regenerate with the same digest on the commit
+#: before when jax or XLA changes.
 _BEFORE = {
     # 0.4 s from the default x0 (launch vehicle: body rates + (1e-3, −2e-3, 1.5e-3) rad/s)
     f"{LV}/smc": "6647a5fb3a9aae473e71",
@@ -215,7 +218,7 @@ _BEFORE = {
     f"{LV}/sta": "f8659eaa0658899c0e1a",
     f"{ARM}/asmc": "c959fe8c121d086c4ac6",
     # the long runs of (c), the faults of 20 s included
-    f"{LV}/adaptive-sta@22": "9a2b1abaab327200bf79",
+    f"{LV}/adaptive-sta@22": "13a0e82f1088f23ac35b",
     f"{ARM}/sosmc@10": "28adee316afc11ca86d0",
     f"{ARM}/asosmc@10": "b9abb3162bc895644205",
 }
