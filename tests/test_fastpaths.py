@@ -159,7 +159,7 @@ def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
     from benchmarks.harness import BENCH_METRICS, draw_batch
 
     sc = scenarios.get(name, t_final=0.3)
-    inline = sc.replace(plant=dataclasses.replace(sc.plant, forcing=None))
+    inline = sc.replace(plant=dataclasses.replace(sc.plant, forcing=None, stage_forcing=None))
     run = jax.jit(jax.vmap(lambda s: rollout(s, metrics=BENCH_METRICS)))
     with jax.enable_x64(True):
         got = [
@@ -221,6 +221,11 @@ def test_lv_stage_forcing_is_the_forcing_at_each_stage_time():
     ):
         for a, b in zip(g, w, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_stage_forcing_without_forcing_is_refused():
+    with pytest.raises(ValueError, match="stage_forcing is set but forcing is None"):
+        dataclasses.replace(lv.PLANT, forcing=None)
 
 
 def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():

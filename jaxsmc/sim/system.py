@@ -89,6 +89,13 @@ class Plant:
     stage_forcing: Callable[..., Any] | None = None
     compensated: bool = False
 
+    def __post_init__(self):
+        if self.stage_forcing is not None and self.forcing is None:
+            raise ValueError(
+                f"Plant {self.name!r}: stage_forcing is set but forcing is None; the dynamics "
+                "read the stage forcing only through forcing's f (set both, or neither)"
+            )
+
 
 @dataclasses.dataclass(frozen=True)
 class Clock:
