@@ -15,6 +15,7 @@ import pytest
 
 from jaxsmc import scenarios
 from jaxsmc.plants import flexible_arm as arm
+from jaxsmc.plants import hypersonic as hsv
 from jaxsmc.plants import launch_vehicle as lv
 from jaxsmc.plants import reentry
 from jaxsmc.sim import batch
@@ -252,6 +253,32 @@ def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():
     # The same argument in both: amp · (sin error) plus one rounding of the product.
     amp = np.radians(2.0)
     assert 0.0 < float(jnp.max(jnp.abs(bias[0] - bias[1]))) <= amp * (2 * MAX_ABS_ERROR + 2.0**-23)
+    plain = sc.replace(
+        params=sc.params.replace(fast_math=False), model=sc.model.replace(fast_math=False)
+    )
+    plant_only = sc.replace(model=plain.model)
+    sines = [
+        jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
+    ]
+    assert sines[0] < sines[1] < sines[2], sines
+    _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-4, alone=5)
+
+
+def test_hsv_fast_math_close_to_jnp_trig_and_block_invariant():
+    """The hypersonic plant's float32 fast path (its default: sincos into a buffer per stage)
+    against ``fast_math=False``: the shared trig within the polynomial's bound; the option reaches
+    the compiled program (plant and controller model each); through the FANNC loop the same fail
+    steps and metrics within 1e-4 of the batch's largest value; sample i alone equals sample i in
+    the batch."""
+    sc = scenarios.get("hsv-case3", t_final=1.0)
+    samp = scenarios.sampler("hsv-case3")
+    assert sc.params.fast_math and sc.model.fast_math
+    eta = jnp.asarray(np.random.default_rng(7).uniform(-1.5, 1.5, size=(4096, 3)), jnp.float32)
+    fast = jax.vmap(lambda e: hsv.trig(e, True))(eta)
+    slow = jax.vmap(lambda e: hsv.trig(e, False))(eta)
+    for i in (0, 1, 2, 3, 5, 6):  # sin, cos of α, β, γv (tan β is their quotient)
+        assert float(jnp.max(jnp.abs(fast[i] - slow[i]))) <= 2 * MAX_ABS_ERROR
+    assert any(float(jnp.max(jnp.abs(f - g))) > 0.0 for f, g in zip(fast, slow, strict=True))
     plain = sc.replace(
         params=sc.params.replace(fast_math=False), model=sc.model.replace(fast_math=False)
     )

@@ -397,7 +397,7 @@ def _nn_virtual(kind, g, model, st, y, ref):
     """The inner loop, eqs. (17)-(19): (e_η, Φη, φη(e_η), ω_c, ω_v, predictor rates, trig(η),
     q)."""
     eta = y[:3]
-    tr, q = trig(eta), dynamic_pressure(model)
+    tr, q = trig(eta, model.fast_math), dynamic_pressure(model)
     eta_p, ff, rates = _command(kind, g, st, ref)
     e_eta = eta - eta_p
     phi = rbf.basis(eta, g.centres_eta, g.widths_eta, g.scale_eta)
@@ -519,7 +519,7 @@ def _mrac_regressors(g, eta, omega):
 
 def _mrac_virtual(g, model, st, y, ref):
     eta, omega = y[:3], y[3:]
-    tr, q = trig(eta), dynamic_pressure(model)
+    tr, q = trig(eta, model.fast_math), dynamic_pressure(model)
     phi_eta, phi_om = _mrac_regressors(g, eta, omega)
     eta_m_dot = g.am * (ref.pos - st.eta_m)
     e_eta = eta - st.eta_m

@@ -57,6 +57,8 @@ from jaxsmc.pytree import (
     pytree_dataclass,
     static_field,
 )
+from jaxsmc.sim.fastmath import sincos
+from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.system import Plant
 
 __all__ = [
@@ -182,7 +184,11 @@ class Params:
     columns (α, β, γv), (ωx, ωy, ωz), (δz, δy, δx). Structural: ``dA11``, ``dA12``, ``dB`` (3,)
     (k of the module docstring), ``df`` (3,) rad/s²; ``uncertainty`` (static) their reading.
     Disturbances d1 (rad/s), d2 (rad/s²): ``d1_amp``, ``d1_freq`` (rad/s), ``d1_phase`` (rad),
-    likewise d2. ``limit_deflection`` (static) and ``max_deflection`` (rad).
+    likewise d2. ``limit_deflection`` (static) and ``max_deflection`` (rad). ``fast_math``
+    (static, default True): in float32 the sin/cos of α, β, γv from ``jaxsmc.sim.fastmath.sincos``
+    (within 2·2⁻²⁴ of the exact values), computed once per RK4 stage into a buffer
+    (``materialize``) that every row of ẋ reads; ``False``: jnp.sin/jnp.cos fused into the rows.
+    Float64 uses jnp.sin/jnp.cos either way.
     """
 
     m: float = MASS
@@ -214,6 +220,7 @@ class Params:
     max_deflection: float = math.radians(30.0)
     uncertainty: str = static_field("relative")
     limit_deflection: bool = static_field(False)
+    fast_math: bool = static_field(True)
 
     def validate(self) -> Params:
         """Refuse non-physical values: mass, area, length, inertias, speed, gravity and the
@@ -281,12 +288,16 @@ def dynamic_pressure(p: Params):
     return 0.5 * density(p.altitude) * p.V * p.V
 
 
-def trig(eta):
+def trig(eta, fast=False):
     """(sin α, cos α, sin β, cos β, tan β, sin γv, cos γv): computed once and shared by ``a11``,
-    ``a11_inv``, ``a12`` and ``gravity`` (transcendentals dominate the step's cost)."""
-    sa, ca = jnp.sin(eta[0]), jnp.cos(eta[0])
-    sb, cb = jnp.sin(eta[1]), jnp.cos(eta[1])
-    sg, cg = jnp.sin(eta[2]), jnp.cos(eta[2])
+    ``a11_inv``, ``a12`` and ``gravity`` (transcendentals dominate the step's cost); ``fast``:
+    from ``fastmath.sincos`` (float32; ``Params.fast_math``)."""
+    if fast:
+        (sa, ca), (sb, cb), (sg, cg) = sincos(eta[0]), sincos(eta[1]), sincos(eta[2])
+    else:
+        sa, ca = jnp.sin(eta[0]), jnp.cos(eta[0])
+        sb, cb = jnp.sin(eta[1]), jnp.cos(eta[1])
+        sg, cg = jnp.sin(eta[2]), jnp.cos(eta[2])
     return sa, ca, sb, cb, sb / cb, sg, cg
 
 
@@ -416,7 +427,10 @@ def dynamics(t, x, u, p: Params, d=None):
     ``disturbances(t, p)`` when already evaluated (``PLANT.forcing``)."""
     eta, omega = x[:3], x[3:]
     kA, k12, kB = jnp.asarray(p.dA11), jnp.asarray(p.dA12), jnp.asarray(p.dB)
-    tr, q = trig(eta), dynamic_pressure(p)
+    # Fast path: one kernel computes the trig into a buffer that every row of ẋ reads; fused,
+    # XLA:CPU evaluated cos β in 14 kernels per step (+21 %, docs/performance.md, session 17).
+    tr = materialize(trig(eta, True), t) if p.fast_math else trig(eta)
+    q = dynamic_pressure(p)
     A11 = a11(eta, tr)
     force = mv(a12(eta, p, tr, q), force_coefficients(eta, p))
     B = b_matrix(p, q)
