@@ -229,15 +229,30 @@ def test_stage_forcing_without_forcing_is_refused():
         dataclasses.replace(lv.PLANT, forcing=None)
 
 
+def _fast_option_reaches_the_program_and_stays_close(name):
+    """``name`` (1 s) has ``fast_math`` on by default in the plant's params and the controller's
+    model; each flag, off, adds sines to the compiled rollout; the fast run stays within 1e-4 of
+    the plain one."""
+    sc = scenarios.get(name, t_final=1.0)
+    samp = scenarios.sampler(name)
+    assert sc.params.fast_math and sc.model.fast_math
+    plain = sc.replace(
+        params=sc.params.replace(fast_math=False), model=sc.model.replace(fast_math=False)
+    )
+    plant_only = sc.replace(model=plain.model)
+    sines = [
+        jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
+    ]
+    assert sines[0] < sines[1] < sines[2], sines
+    _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-4, alone=5)
+
+
 def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():
     """The launch vehicle's float32 fast path (its default) against ``fast_math=False``: the
     attitude trig and the bias faults within the polynomial's bound; the option reaches the
     compiled program (plant and controller model each); through the faulted, adaptive
     super-twisting loop the same fail steps and metrics within 1e-4 of the batch's largest value;
     sample i alone equals sample i in the batch."""
-    sc = scenarios.get("lv-multi-fault", t_final=1.0)
-    samp = scenarios.sampler("lv-multi-fault")
-    assert sc.params.fast_math and sc.model.fast_math
     x = jnp.asarray(np.random.default_rng(5).uniform(-7.0, 7.0, size=(4096, 6)), jnp.float32)
     fast = jax.vmap(lambda xx: lv._trig(xx, True))(x)
     slow = jax.vmap(lambda xx: lv._trig(xx, False))(x)
@@ -253,15 +268,7 @@ def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():
     # The same argument in both: amp · (sin error) plus one rounding of the product.
     amp = np.radians(2.0)
     assert 0.0 < float(jnp.max(jnp.abs(bias[0] - bias[1]))) <= amp * (2 * MAX_ABS_ERROR + 2.0**-23)
-    plain = sc.replace(
-        params=sc.params.replace(fast_math=False), model=sc.model.replace(fast_math=False)
-    )
-    plant_only = sc.replace(model=plain.model)
-    sines = [
-        jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
-    ]
-    assert sines[0] < sines[1] < sines[2], sines
-    _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-4, alone=5)
+    _fast_option_reaches_the_program_and_stays_close("lv-multi-fault")
 
 
 def test_hsv_fast_math_close_to_jnp_trig_and_block_invariant():
@@ -270,24 +277,13 @@ def test_hsv_fast_math_close_to_jnp_trig_and_block_invariant():
     the compiled program (plant and controller model each); through the FANNC loop the same fail
     steps and metrics within 1e-4 of the batch's largest value; sample i alone equals sample i in
     the batch."""
-    sc = scenarios.get("hsv-case3", t_final=1.0)
-    samp = scenarios.sampler("hsv-case3")
-    assert sc.params.fast_math and sc.model.fast_math
     eta = jnp.asarray(np.random.default_rng(7).uniform(-1.5, 1.5, size=(4096, 3)), jnp.float32)
     fast = jax.vmap(lambda e: hsv.trig(e, True))(eta)
     slow = jax.vmap(lambda e: hsv.trig(e, False))(eta)
     for i in (0, 1, 2, 3, 5, 6):  # sin, cos of α, β, γv (tan β is their quotient)
         assert float(jnp.max(jnp.abs(fast[i] - slow[i]))) <= 2 * MAX_ABS_ERROR
     assert any(float(jnp.max(jnp.abs(f - g))) > 0.0 for f, g in zip(fast, slow, strict=True))
-    plain = sc.replace(
-        params=sc.params.replace(fast_math=False), model=sc.model.replace(fast_math=False)
-    )
-    plant_only = sc.replace(model=plain.model)
-    sines = [
-        jax.jit(rollout).lower(s).as_text().count("stablehlo.sine") for s in (sc, plant_only, plain)
-    ]
-    assert sines[0] < sines[1] < sines[2], sines
-    _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-4, alone=5)
+    _fast_option_reaches_the_program_and_stays_close("hsv-case3")
 
 
 def test_materialize_is_the_identity_under_jit_vmap_and_grad():
