@@ -94,22 +94,34 @@ class Disturbance:
         return self
 
 
-def _harmonic(a_sin, a_cos, w, t):
-    """a_sin ⊙ sin w t + a_cos ⊙ cos w t for one scalar frequency w."""
-    return a_sin * jnp.sin(w * t) + a_cos * jnp.cos(w * t)
+def _mix(a_sin, a_cos, sin, cos):
+    """a_sin ⊙ sin + a_cos ⊙ cos: one harmonic from its in-phase and quadrature amplitudes."""
+    return a_sin * sin + a_cos * cos
+
+
+def _sinusoid(t, d: Disturbance):
+    """The paper's sinusoid amp ⊙ sin(freq t + phase)."""
+    return d.amp * jnp.sin(d.freq * t + d.phase)
+
+
+def _aero_gain(t, d: Disturbance):
+    """q(t) S d: the dynamic-pressure pulse times the reference area and length."""
+    tau = (t - d.t_max_q) / d.q_width
+    q = d.q_max * jnp.square(jnp.maximum(1.0 - tau * tau, 0.0))
+    return q * d.ref_area * d.ref_length
 
 
 def torque(t, d: Disturbance):
     """D(t) of eq. (4) (N·m, (3,)): the paper's sinusoid + optional sloshing and aerodynamics."""
-    out = d.amp * jnp.sin(d.freq * t + d.phase)
+    out = _sinusoid(t, d)
     if d.slosh:
-        decay = jnp.exp(-d.slosh_damping * d.slosh_freq * t)
-        out = out + decay * _harmonic(d.slosh_sin, d.slosh_cos, d.slosh_freq, t)
+        w = d.slosh_freq
+        decay = jnp.exp(-d.slosh_damping * w * t)
+        out = out + decay * _mix(d.slosh_sin, d.slosh_cos, jnp.sin(w * t), jnp.cos(w * t))
     if d.aero:
-        tau = (t - d.t_max_q) / d.q_width
-        q = d.q_max * jnp.square(jnp.maximum(1.0 - tau * tau, 0.0))
-        coeff = d.cm + _harmonic(d.gust_sin, d.gust_cos, d.gust_freq, t)
-        out = out + (q * d.ref_area * d.ref_length) * coeff
+        w = d.gust_freq
+        coeff = d.cm + _mix(d.gust_sin, d.gust_cos, jnp.sin(w * t), jnp.cos(w * t))
+        out = out + _aero_gain(t, d) * coeff
     return out
 
 
@@ -135,21 +147,18 @@ def torques(t, offsets, d: Disturbance):
         base["slosh"] = (jnp.exp(rate * t), *sincos(d.slosh_freq * t))
     if d.aero:
         base["gust"] = sincos(d.gust_freq * t)
-    base = materialize(base, t)
+    if base:
+        base = materialize(base, t)
     out = []
     for o in offsets:
         s = t + o
-        torque = d.amp * jnp.sin(d.freq * s + d.phase)
+        torque = _sinusoid(s, d)
         if d.slosh:
             decay, s0, c0 = base["slosh"]
-            sn, cs = _rotate(s0, c0, d.slosh_freq, o)
             e = decay if o == 0.0 else decay * jnp.exp(rate * o)
-            torque = torque + e * (d.slosh_sin * sn + d.slosh_cos * cs)
+            torque = torque + e * _mix(d.slosh_sin, d.slosh_cos, *_rotate(s0, c0, d.slosh_freq, o))
         if d.aero:
             sn, cs = _rotate(*base["gust"], d.gust_freq, o)
-            tau = (s - d.t_max_q) / d.q_width
-            q = d.q_max * jnp.square(jnp.maximum(1.0 - tau * tau, 0.0))
-            coeff = d.cm + (d.gust_sin * sn + d.gust_cos * cs)
-            torque = torque + (q * d.ref_area * d.ref_length) * coeff
+            torque = torque + _aero_gain(s, d) * (d.cm + _mix(d.gust_sin, d.gust_cos, sn, cs))
         out.append(torque)
     return out
