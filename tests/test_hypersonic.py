@@ -39,8 +39,6 @@ def test_atmosphere_trim_and_closed_forms():
         for _ in range(3):
             eta = jnp.asarray(rng.uniform(-0.5, 0.5, 3))
             np.testing.assert_allclose(hv.a11_inv(eta), np.linalg.inv(hv.a11(eta)), atol=1e-12)
-            m = jnp.asarray(rng.normal(size=(3, 3)))
-            np.testing.assert_allclose(hv.inv3(m), np.linalg.inv(m), rtol=1e-10, atol=1e-12)
         # The open loop is stable (lightly damped short-period and Dutch-roll modes).
         A, _ = jax.jit(hv.linearise)(p)
         assert np.all(np.linalg.eigvals(np.asarray(A)).real < 0)

@@ -67,9 +67,6 @@ from jaxsmc.plants.hypersonic import (
     force_coefficients,
     gravity,
     inertia_terms,
-    inv3,
-    mtv,
-    mv,
     trig,
 )
 from jaxsmc.pytree import (
@@ -79,6 +76,7 @@ from jaxsmc.pytree import (
     pytree_dataclass,
     static_field,
 )
+from jaxsmc.sim.linalg import inv3, mtv, mv
 from jaxsmc.sim.system import Controller
 
 __all__ = [

@@ -59,6 +59,7 @@ from jaxsmc.pytree import (
 )
 from jaxsmc.sim.fastmath import sincos
 from jaxsmc.sim.fusion import materialize
+from jaxsmc.sim.linalg import mv
 from jaxsmc.sim.system import Plant
 
 __all__ = [
@@ -83,9 +84,6 @@ __all__ = [
     "inertia_terms",
     "b_bar",
     "b_matrix",
-    "inv3",
-    "mv",
-    "mtv",
     "force_coefficients",
     "base_moments",
     "disturbances",
@@ -370,33 +368,6 @@ def b_bar(p: Params, q=None):
 def b_matrix(p: Params, q=None):
     """B = B̄ CM3 (after eq. (7)): ω̇ = ... + B δ, shape (3, 3) (1/s²)."""
     return b_bar(p, q)[:, None] * jnp.asarray(p.CM3)
-
-
-def mv(m, v):
-    """m @ v written out (elementwise products and a sum), which XLA fuses under vmap; a batched
-    3×3 dot is a kernel of its own (see ../shared/design/PERFORMANCE_NOTES.md)."""
-    return jnp.sum(m * v[None, :], axis=1)
-
-
-def mtv(m, v):
-    """mᵀ @ v written out, as ``mv``."""
-    return jnp.sum(m * v[:, None], axis=0)
-
-
-def inv3(m):
-    """The inverse of a 3×3 matrix by cofactors (no LU: cheap under vmap, exact gradients)."""
-    a, b, c = m[0, 0], m[0, 1], m[0, 2]
-    d, e, f = m[1, 0], m[1, 1], m[1, 2]
-    g, h, i = m[2, 0], m[2, 1], m[2, 2]
-    co = jnp.stack(
-        [
-            jnp.stack([e * i - f * h, c * h - b * i, b * f - c * e]),
-            jnp.stack([f * g - d * i, a * i - c * g, c * d - a * f]),
-            jnp.stack([d * h - e * g, b * g - a * h, a * e - b * d]),
-        ]
-    )
-    det = a * co[0, 0] + b * co[1, 0] + c * co[2, 0]
-    return co / det
 
 
 def force_coefficients(eta, p: Params):

@@ -84,6 +84,7 @@ from jaxsmc.pytree import (
 )
 from jaxsmc.sim.fastmath import sincos
 from jaxsmc.sim.fusion import materialize
+from jaxsmc.sim.linalg import cross, inv3, mv
 
 __all__ = [
     "STATE_NAMES",
@@ -409,37 +410,6 @@ class Params:
         return self
 
 
-# -- small linear algebra (written out: fuses under vmap, float32-safe) ---------------------------
-def _mv(m, v):
-    return jnp.sum(m * v[None, :], axis=1)
-
-
-def _cross(a, b):
-    return jnp.stack(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
-def _inv3(m):
-    """Inverse of a 3×3 matrix by cofactors, scaled by its mean diagonal first (float32: the
-    determinant of a 1e8 slug ft² tensor is 1e24 unscaled)."""
-    s = (m[0, 0] + m[1, 1] + m[2, 2]) / 3.0
-    m = m / s
-    a, b, c = m[0, 0], m[0, 1], m[0, 2]
-    d, e, f = m[1, 0], m[1, 1], m[1, 2]
-    g, h, i = m[2, 0], m[2, 1], m[2, 2]
-    co = jnp.stack(
-        [
-            jnp.stack([e * i - f * h, c * h - b * i, b * f - c * e]),
-            jnp.stack([f * g - d * i, a * i - c * g, c * d - a * f]),
-            jnp.stack([d * h - e * g, b * g - a * h, a * e - b * d]),
-        ]
-    )
-    det = a * co[0, 0] + b * co[1, 0] + c * co[2, 0]
-    return co / (det * s)
-
-
-# -- atmosphere, aerodynamics, gravity -----------------------------------------------------------
 def density(h, p: Params):
     """ρ = ρ0 e^{−k h} (slug/ft³), eq. (17)."""
     return p.rho0 * jnp.exp(-p.k * h)
@@ -579,7 +549,7 @@ def _nominal_rates(x, p: Params, coupling: bool):
     """ẋ of the controller's model at M = 0: J (not J + ΔJ), no ΔD."""
     J = jnp.asarray(p.inertia)
     omega = x[9:12]
-    wdot = _mv(_inv3(J), -_cross(omega, _mv(J, omega)))
+    wdot = mv(inv3(J, scaled=True), -cross(omega, mv(J, omega)))
     if coupling:
         dxt = translational(x[:6], x[6], x[8], p)
     else:
@@ -599,7 +569,7 @@ def attitude_affine(x, p: Params, coupling: bool = True):
     _, a = jax.jvp(lambda xx: attitude_rate(xx, p, coupling), (x,), (xdot,))
     # R J⁻¹ as broadcast products, not a matmul: under vmap XLA:CPU gives the (N·3, 3) @ (3, 3)
     # dot to YNNPACK, a kernel of its own (RLV loop +8 %: docs/performance.md, round 3).
-    rmat, jinv = kinematics_matrix(x[6], x[7]), _inv3(jnp.asarray(p.inertia))
+    rmat, jinv = kinematics_matrix(x[6], x[7]), inv3(jnp.asarray(p.inertia), scaled=True)
     B = rmat[:, :1] * jinv[None, 0] + rmat[:, 1:2] * jinv[None, 1] + rmat[:, 2:] * jinv[None, 2]
     return a, B
 
@@ -620,8 +590,8 @@ def rotational(t, omega, M, p: Params, dD=None):
     """ω̇ = J_t⁻¹(M + ΔD(t) − ω × J_t ω), J_t = J + ΔJ (eqs. (7)-(9) with a full tensor);
     ``dD``: ΔD(t) when already evaluated."""
     J = true_inertia(p)
-    rhs = M + (disturbance(t, p) if dD is None else dD) - _cross(omega, _mv(J, omega))
-    return _mv(_inv3(J), rhs)
+    rhs = M + (disturbance(t, p) if dD is None else dD) - cross(omega, mv(J, omega))
+    return mv(inv3(J, scaled=True), rhs)
 
 
 def dynamics(t, x, u, p: Params, dD=None):
