@@ -21,8 +21,9 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check jaxsmc benchmarks tests studies notebooks tools
 
-# notebooks/*.ipynb from notebooks/*.py (jupytext), executed at smoke size (JAXSMC_SMOKE=1) so
-# their figures show on a code host; tests/test_docs.py fails when one is out of date.
+# notebooks/*.ipynb from notebooks/*.py (jupytext), executed at full size so a code host shows the
+# results their text discusses (`tools/gen_notebooks.py --smoke` for a quick check); the tests
+# execute them at smoke size, and tests/test_docs.py fails when one is out of date.
 notebooks: $(STAMP)
 	$(BIN)/python tools/gen_notebooks.py
 

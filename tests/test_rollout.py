@@ -50,6 +50,7 @@ def test_zero_order_hold_and_decimated_log():
     assert dec.t.shape == (sc.n_steps // 10 + 1,)
     np.testing.assert_allclose(dec.t, tr.t[::10], atol=1e-6)
     np.testing.assert_array_equal(dec.x, tr.x[::10])
+    np.testing.assert_array_equal(dec.error, tr.e[::10])  # DESIGN.md's name for e
     for k in tr.metrics:
         np.testing.assert_array_equal(dec.metrics[k], tr.metrics[k])
 

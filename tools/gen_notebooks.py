@@ -3,8 +3,10 @@
     python tools/gen_notebooks.py            # every notebook (what `make notebooks` runs)
     python tools/gen_notebooks.py flexarm    # only notebooks/flexarm.ipynb
 
-The .py (jupytext percent format) is the source; the .ipynb is its pair with the outputs of a
-small, fast run (``JAXSMC_SMOKE=1``), so a code host shows the figures without running anything.
+The .py (jupytext percent format) is the source; the .ipynb is its pair with the outputs of the
+full-size run, so a code host shows the results and figures the notebook's text discusses
+without running anything. ``--smoke`` executes at smoke size (``JAXSMC_SMOKE=1``, seconds per
+notebook) instead: for a quick check of a change, not for committing.
 Each notebook is executed by nbclient in a fresh kernel whose working directory is a temporary
 folder (whatever a notebook writes there is discarded). The result is written deterministically:
 no execution timestamps, cell ids derived from the cell sources, memory addresses removed from
@@ -69,14 +71,18 @@ def _strip(nb) -> None:
     _cell_ids(nb)
 
 
-def build(py: Path, timeout: int = 900):
-    """The executed, cleaned notebook of the jupytext source ``py``."""
+def build(py: Path, timeout: int = 900, smoke: bool = False):
+    """The executed, cleaned notebook of the jupytext source ``py`` (full size, or smoke size)."""
     import jupytext
     import nbclient
 
     nb = jupytext.read(py)
     nb.nbformat, nb.nbformat_minor = 4, 5
-    os.environ["JAXSMC_SMOKE"] = "1"  # the kernel inherits this process's environment
+    # the kernel inherits this process's environment
+    if smoke:
+        os.environ["JAXSMC_SMOKE"] = "1"
+    else:
+        os.environ.pop("JAXSMC_SMOKE", None)
     os.environ.setdefault("PYTHONHASHSEED", "0")
     with tempfile.TemporaryDirectory(prefix=f"nb_{py.stem}_") as tmp:
         client = nbclient.NotebookClient(
@@ -110,6 +116,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--timeout", type=int, default=900, help="seconds per cell before giving up (default 900)"
     )
+    ap.add_argument(
+        "--smoke",
+        action="store_true",
+        help="execute at smoke size (JAXSMC_SMOKE=1): a quick check, not outputs to commit",
+    )
     args = ap.parse_args(argv)
     if args.names:
         sources = [NOTEBOOKS / f"{Path(n).stem}.py" for n in args.names]
@@ -123,7 +134,7 @@ def main(argv=None) -> int:
     for py in sources:
         t0 = time.perf_counter()
         out = py.with_suffix(".ipynb")
-        write(build(py, timeout=args.timeout), out)
+        write(build(py, timeout=args.timeout, smoke=args.smoke), out)
         size = out.stat().st_size / 1024
         print(f"{out.relative_to(ROOT)}: {size:.0f} KiB, {time.perf_counter() - t0:.0f} s")
     print(f"{len(sources)} notebooks in {time.perf_counter() - total:.0f} s")

@@ -75,10 +75,12 @@ class MonteCarloResult:
 
     @property
     def failed(self) -> np.ndarray:
+        """(n,) bool: the samples that diverged (``fail_step`` ≥ 0)."""
         return self.fail_step >= 0
 
     @property
     def params(self) -> dict:
+        """``inputs``, under DESIGN.md's name: what was drawn for each sample."""
         return self.inputs
 
     def total(self, metric: str) -> np.ndarray:
@@ -174,6 +176,7 @@ class MonteCarloResult:
 
     # -- persistence --------------------------------------------------------------------------
     def save(self, path) -> Path:
+        """Write the result to ``path`` (one ``.npz``, written atomically); ``load`` reads it."""
         path = Path(path)
         meta = {
             "format": FORMAT,
@@ -202,6 +205,7 @@ class MonteCarloResult:
 
     @classmethod
     def load(cls, path) -> MonteCarloResult:
+        """The result ``save`` wrote to ``path``; ``ResultsFolderError`` for any other file."""
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["__meta__"]))

@@ -89,7 +89,13 @@ class Trajectory:
 
     @property
     def failed(self) -> bool:
+        """True when the run diverged (``fail_step`` ≥ 0): rows after it are frozen."""
         return self.fail_step >= 0
+
+    @property
+    def error(self) -> np.ndarray:
+        """``e``, under the name of DESIGN.md's ``Trajectory (t, x, u, ref, error, metrics)``."""
+        return self.e
 
 
 def _tree_where(cond, new, old):
