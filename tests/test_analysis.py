@@ -88,6 +88,27 @@ def test_sensitivity_signs_and_ranking_agree_with_rank_correlation():
     assert not res.exploded.any()
 
 
+def _error_kinked(x, ref, p):
+    # finite everywhere, its gradient not where x[2] < 0 (sqrt's slope at 0 times max's zero)
+    return (5.0 + 3.0 * x[0] - 1.0 * x[1] + jnp.sqrt(jnp.maximum(x[2], 0.0)))[None]
+
+
+def test_sensitivity_keeps_samples_whose_gradient_overflowed_out_of_the_gradient_index_only():
+    res = sensitivity(_static(_error_kinked), BOX, n=64, seed=1, metric="iae")
+    v = res.values
+    assert not res.failed.any(), "a finite rollout is not a diverged sample"
+    np.testing.assert_array_equal(res.overflowed, v[:, 2] < 0)
+    assert 10 < res.overflowed.sum() < 54
+    assert "samples' gradients overflowed" in res.objective and "0 diverged" in res.objective
+    # their metric is the rollout's, and it counts in the rank correlation
+    want = 0.1 * (5.0 + 3.0 * v[:, 0] - v[:, 1] + np.sqrt(np.maximum(v[:, 2], 0.0)))
+    np.testing.assert_allclose(res.metric, want, rtol=1e-5)
+    std = 2.0 / np.sqrt(12.0)
+    np.testing.assert_allclose(res.gradient_index[:2], [0.3 * std, -0.1 * std], rtol=1e-4)
+    assert res.exploded.tolist() == [False, False, True]
+    assert res.rank_correlation[0] > 0.5
+
+
 def test_sensitivity_on_a_closed_loop():
     """Toy double integrator stepping to 0.5: a heavier mass slows the response (the switching gain
     is fixed), and d·sin(w t) with d > 0 initially pushes towards the target, so ISE rises with m

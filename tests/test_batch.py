@@ -133,6 +133,10 @@ def test_diverging_samples_counted_not_averaged():
     assert unstable.any() and (~unstable).any()
     np.testing.assert_array_equal(mc.failed, unstable)
     assert not mc.success[unstable].any()
+    # a diverged sample has no total (its metrics stop at the failure): the worst is a diverged one
+    total = mc.total("iae")
+    np.testing.assert_array_equal(np.isnan(total), unstable)
+    assert unstable[int(total.argmax())]
     s = mc.summary()
     assert s["n_failed"] == unstable.sum()
     assert s["metrics"]["iae"]["x1"]["count"] == (~unstable).sum()

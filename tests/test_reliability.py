@@ -5,6 +5,7 @@ defect was found there. Runs are tiny (a few samples, a fraction of a second of 
 """
 
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -69,6 +70,64 @@ def test_gain_override_reaches_montecarlo_compare_sensitivity_worst_case_and_env
     assert not np.array_equal(s_a.metric, s_b.metric)
     e_a, e_b = envelopes(base, samp, 1, n_traj=2), envelopes(tuned, samp, 1, n_traj=2)
     assert not np.array_equal(e_a["p50"], e_b["p50"])
+
+
+def test_a_setting_the_dispersion_replaces_is_refused_not_ignored():
+    """A 'set' entry (the disturbance amplitude) or the finish hook (sensor noise, the launch
+    vehicle's fault schedule) replaces what the user set: refused, naming the setting."""
+    samp = js.scenarios.sampler(ARM)
+    for key, value, match in (
+        ("params.dist_amp", [0.5, 0.5], "params.dist_amp[0] = 0.5 (nominal 0.05)"),
+        ("sensor_noise", [0.01] * 8, "finish hook builds it from its entries noise.angle"),
+    ):
+        sc = _arm(**{key: value})
+        with pytest.raises(ValueError, match=re.escape(match)):
+            js.monte_carlo(sc, n=2, seed=0, progress=False)
+        with pytest.raises(ValueError, match=re.escape(match)):
+            js.compare(sc, ["asosmc", "smc"], n=2, seed=0, progress=False)
+        with pytest.raises(ValueError, match=re.escape(match)):
+            js.sensitivity(sc, samp, n=2, seed=0, chunk_size=2)
+    lv = js.scenarios.get("lv-multi-fault", **{"params.faults.onset[1]": 12.0})  # refused: no run
+    with pytest.raises(ValueError, match=re.escape("params.faults.onset[1] = 12 (nominal 40)")):
+        js.monte_carlo(lv, n=2, seed=0, progress=False)
+    # a setting that reaches the samples (a scaled, an added, an undispersed one) runs
+    for key, value in (("params.Ks1", 1.2), ("x0[0]", 0.01), ("gains.k11", 120.0)):
+        js.monte_carlo(_arm(**{key: value}), n=2, seed=0, progress=False)
+    # ... and so does the dispersed field once its entry holds the value
+    held = samp.replace_entry("params.dist_amp[0]", dist="choice", choices=(0.5,))
+    sc = _arm(**{"params.dist_amp[0]": 0.5})
+    res = js.monte_carlo(sc, n=2, seed=0, sampler=held, progress=False)
+    assert np.all(res.inputs["params.dist_amp[0]"] == np.float32(0.5))
+
+
+def test_compare_refuses_scenarios_that_differ_beyond_controller_and_gains():
+    sc = _arm()
+    smc = sc.replace(controller="smc")
+    for other, match in (
+        (smc.replace(t_final=0.3), r"horizon.t_final \(0.2 there, 0.3 here\)"),
+        (smc.replace(params=smc.params.replace(J11=0.2)), "params"),
+    ):
+        with pytest.raises(ValueError, match=f"not the baseline 'asosmc'.*{match}"):
+            js.compare(sc, ["asosmc", "smc"], n=2, scenarios={"smc": other}, progress=False)
+    # its own gains are what scenarios= is for
+    tuned = smc.replace(gains=smc.gains.replace(k1=smc.gains.k1 * 2))
+    cmp = js.compare(sc, ["asosmc", "smc"], n=2, scenarios={"smc": tuned}, progress=False)
+    np.testing.assert_array_equal(
+        cmp.results["smc"].inputs["params.J11"], cmp.results["asosmc"].inputs["params.J11"]
+    )
+
+
+def test_cli_setting_the_dispersion_replaces_is_one_line():
+    _refused(
+        "montecarlo",
+        ARM,
+        "--samples",
+        "4",
+        *SHORT,
+        "--set",
+        "params.dist_amp=[0.5,0.5]",
+        match="no sample of flexarm-tracking's dispersion sees this setting",
+    )
 
 
 def test_cli_gains_change_results_and_fingerprint(tmp_path):
@@ -298,6 +357,30 @@ def test_different_study_message_says_what_differs(tmp_path):
     msg = str(err.value)
     assert "n (2 there, 3 here)" in msg and "seed (0 there, 4 here)" in msg
     assert "--resume" not in msg
+
+
+def test_resume_with_a_sampler_of_the_same_name_that_draws_otherwise_is_refused(tmp_path):
+    """A sampler function is known by its name only: two closures of one factory share it."""
+
+    def spread(width):
+        def sampler(key, sc):
+            factor = 1.0 + width * jax.random.uniform(key, minval=-1.0, maxval=1.0)
+            return sc.replace(params=sc.params.replace(Ks1=sc.params.Ks1 * factor))
+
+        return sampler
+
+    sc, out = _arm(), tmp_path / "mc"
+
+    def run(width):
+        return js.monte_carlo(
+            sc, n=4, seed=0, sampler=spread(width), chunk_size=2, out=out, resume=True
+        )
+
+    first = js.monte_carlo(sc, n=4, seed=0, sampler=spread(0.05), chunk_size=2, out=out)
+    with pytest.raises(ResultsFolderError, match="dispersion draws"):
+        run(0.5)
+    # the refusal lost nothing: the same sampler resumes to the same study
+    np.testing.assert_array_equal(run(0.05).metrics["iae"], first.metrics["iae"])
 
 
 # -- 12. every subcommand as typed ---------------------------------------------------------------

@@ -32,6 +32,15 @@ def test_replay_is_the_sample_the_study_ran(tmp_path):
         loaded.replay(0)
     tr = loaded.replay(3, scenario=sc)
     np.testing.assert_allclose(tr.metrics["iae"], mc.metrics["iae"][3], rtol=1e-5)
+    # another horizon, setting or dispersion would replay another sample: refused, saying why
+    narrow = js.scenarios.sampler(sc.name).replace_entry("params.J11", low=0.5, high=1.5)
+    for kw, match in (
+        (dict(scenario=js.scenarios.get("flexarm-tracking")), "t_final"),
+        (dict(scenario=sc.replace(params=sc.params.replace(Ks1=2.0))), "params"),
+        (dict(scenario=sc, sampler=narrow), "dispersion"),
+    ):
+        with pytest.raises(ValueError, match=f"not the study's.*{match}"):
+            loaded.replay(3, **kw)
     with pytest.raises(ValueError, match=r"sample must be an integer in \[0, 5\), got 5"):
         mc.replay(5)
 

@@ -84,7 +84,9 @@ def test_diverging_gains_are_penalised_not_rewarded_and_the_gradient_is_assemble
     paper = js.monte_carlo(sc, n=8, sampler=toy.sampler, progress=False)
     bad = js.monte_carlo(bad_sc, n=8, sampler=toy.sampler, progress=False)
     assert bad.failed.all() and not paper.failed.any()
-    assert bad.total("iae").max() < paper.total("iae").min()  # unpenalised, divergence would pay
+    raw = bad.metrics["iae"].reshape(8, -1).sum(axis=1)  # the steps before each failure
+    assert raw.max() < paper.total("iae").min()  # unpenalised, divergence would pay
+    assert np.isnan(bad.total("iae")).all()  # which total() never offers as a value
     obj = T.tune_objective("cvar95:iae")
     space = T.gain_space(sc.gains)
     loss, theta0 = T.tuning_loss(sc, toy.sampler, 0, np.arange(8), obj, space)
@@ -206,6 +208,18 @@ def test_gains_file_round_trip_and_refusals(tmp_path):
     (tmp_path / "c.json").write_text("{}")
     with pytest.raises(ValueError, match="not a jaxsmc gains file"):
         load_gains(tmp_path / "c.json")
+    # an integer gain (the MPC's horizons) is never truncated: 10.7 is refused, 10.0 is 10
+    mpc = js.scenarios.get("flexarm-regulation", controller="mpc")
+    save_gains(tmp_path / "m.json", mpc.gains, mpc)
+    rec = json.loads((tmp_path / "m.json").read_text())
+    for value, ok in ((10.7, False), (10.0, True)):
+        rec["gains"]["np_"] = value
+        (tmp_path / "m.json").write_text(json.dumps(rec))
+        if ok:
+            assert load_gains(tmp_path / "m.json").gains.np_ == 10
+        else:
+            with pytest.raises(ValueError, match=r"gains.np_ must be a whole number.*10.7"):
+                load_gains(tmp_path / "m.json")
 
 
 def _cli(*args):

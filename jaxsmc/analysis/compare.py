@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from jaxsmc.analysis.montecarlo import check_run_size, monte_carlo, prepare
+from jaxsmc.analysis.montecarlo import _differences, check_run_size, monte_carlo, prepare, study
 from jaxsmc.reporting.stats import paired_difference
 from jaxsmc.sim.keys import check_seed
 
@@ -69,6 +69,16 @@ class Comparison:
         return "\n".join(rows)
 
 
+def _samples_seen(sc, sampler, n, seed) -> dict:
+    """What decides each sample, but for the controller and its gains (``study``)."""
+    out = study(sc, sampler, n, seed, 0, None)
+    out = {
+        k: v for k, v in out.items() if k not in ("controller", "gains", "chunk_size", "metrics")
+    }
+    out["digests"] = {k: v for k, v in out["digests"].items() if "gains" not in k}
+    return out
+
+
 def compare(
     scenario,
     controllers=None,
@@ -109,6 +119,15 @@ def compare(
     sampler = sampler if sampler is not None else registry.sampler(sc.name)
     for s in runs.values():
         prepare(s, sampler)
+    common = {c: _samples_seen(s, sampler, n, seed) for c, s in runs.items()}
+    for c in names:
+        if common[c] != common[baseline]:
+            why = "; ".join(_differences(common[baseline], common[c]))
+            raise ValueError(
+                f"scenarios[{c!r}] is not the baseline {baseline!r}'s scenario but for its "
+                f"controller and gains ({why}): its samples would not be the same, so the "
+                "comparison would not be paired"
+            )
     out = kwargs.pop("out", None)
     results = {}
     for c, s in runs.items():

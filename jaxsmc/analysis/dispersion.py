@@ -525,17 +525,7 @@ class Dispersion:
         if self.check is not None:
             warnings += list(self.check(sc, self))
         dtype = state_dtype(sc.x0)
-        nominal = self.nominal_values(sc)
-        for i, e in enumerate(self.entries):  # a virtual value mid-support, not at an end
-            if e.virtual and e.continuous:
-                nominal[i] = 0.5 * sum(e.support())
-        bases = [nominal]
-        if any(not e.continuous for e in self.entries):
-            last = nominal.copy()
-            for i, e in enumerate(self.entries):
-                if not e.continuous:
-                    last[i] = float(e.choices[-1])
-            bases.append(last)
+        bases = self._bases(sc)
         # every trial point: (entry index or None for a base, label, value, base index)
         points = [(None, "nominal", 0.0, k) for k in range(len(bases))]
         for i, e in enumerate(self.entries):
@@ -592,6 +582,22 @@ class Dispersion:
             warnings += _law_warnings(e)
         return warnings
 
+    def _bases(self, sc) -> list[np.ndarray]:
+        """The rows ``validate`` varies one entry from: the nominal values (a virtual continuous
+        value mid-support), and, when there are choice entries, the same at their last choice."""
+        nominal = self.nominal_values(sc)
+        for i, e in enumerate(self.entries):
+            if e.virtual and e.continuous:
+                nominal[i] = 0.5 * sum(e.support())
+        bases = [nominal]
+        if any(not e.continuous for e in self.entries):
+            last = nominal.copy()
+            for i, e in enumerate(self.entries):
+                if not e.continuous:
+                    last[i] = float(e.choices[-1])
+            bases.append(last)
+        return bases
+
     def table(self) -> list[list[str]]:
         """Rows (path, law, unit, description) for documentation."""
         return [
@@ -603,6 +609,107 @@ class Dispersion:
             ]
             for e in self.entries
         ]
+
+
+def lost_settings(sc, nominal, sampler) -> list[str]:
+    """The settings of ``sc`` that no sample of ``sampler`` sees, one line each.
+
+    A setting is a leaf element of a Scenario input (``SCENARIO_FIELDS``) where ``sc`` differs
+    from ``nominal`` (the scenario it was made from, e.g. the registered one). It is lost when the
+    drawn scenario is the same with and without it: a 'set' entry or the ``finish`` hook replaces
+    it. A ``Dispersion`` is drawn at its nominal values (choice entries at their first choice, then
+    at their last), a sampler function at eight fixed keys. A setting every one of eight random
+    draws holds anyway (a 'choice' of that one value) is not lost. Fields whose structure differs
+    from ``nominal``'s (another gains type, say) are not compared.
+    """
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(8))
+    if isinstance(sampler, Dispersion):
+        rows = jnp.asarray(np.stack(sampler._bases(sc)), state_dtype(sc.x0))
+
+        def draw(s):
+            return _apply_rows(sampler, s.core(), rows)
+    else:
+
+        def draw(s):
+            return _draw_keys(sampler, s.core(), keys)
+
+    drawn = {}  # the draws of sc itself, made on first need
+
+    def base():
+        if "base" not in drawn:
+            drawn["base"] = draw(sc)
+        return drawn["base"]
+
+    def random():
+        if "random" not in drawn:
+            drawn["random"] = _draw_keys(sampler, sc.core(), keys)
+        return drawn["random"]
+
+    def same(out) -> bool:
+        """Whether the draws ``out`` equal the draws of ``sc`` itself, leaf for leaf."""
+        (p, tp), (q, tq) = jax.tree_util.tree_flatten(base()), jax.tree_util.tree_flatten(out)
+        return tp == tq and all(
+            np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True) for u, v in zip(p, q)
+        )
+
+    def carried(head, value, j=None, idx=()) -> bool:
+        """Whether eight random draws all hold ``value`` at ``head`` (its leaf j, element idx)
+        anyway: a setting the dispersion repeats (a 'choice' of that one value) is not lost."""
+        got = jax.tree_util.tree_leaves(getattr(random(), head, None))
+        want = jax.tree_util.tree_leaves(value) if j is None else [value]
+        got = got if j is None else [np.asarray(got[j])[(slice(None), *idx)]]
+        return len(got) == len(want) > 0 and all(
+            np.array_equal(
+                np.asarray(g), np.broadcast_to(np.asarray(w, np.asarray(g).dtype), np.shape(g))
+            )
+            for g, w in zip(got, want)
+        )
+
+    lost = []
+    for head in SCENARIO_FIELDS:
+        a, b = getattr(sc, head, None), getattr(nominal, head, None)
+        if a is None:
+            continue
+        if b is None:  # set where the nominal has none (sensor noise): the whole field
+            if same(draw(sc.replace(**{head: None}))) and not carried(head, a):
+                lost.append(f"{head} = {_fmt(a)} (nominal None)")
+            continue
+        leaves, tree = jax.tree_util.tree_flatten_with_path(a)
+        if tree != jax.tree_util.tree_structure(b):
+            continue
+        for j, ((key, x), y) in enumerate(zip(leaves, jax.tree_util.tree_leaves(b))):
+            x = np.asarray(x)
+            y = np.asarray(y).astype(x.dtype)
+            if x.shape == y.shape and np.array_equal(x, y, equal_nan=True):
+                continue
+            name = head + jax.tree_util.keystr(key)
+            # element by element where the leaf is small and only its values differ
+            if x.shape == y.shape and 0 < x.size <= 64:
+                eq = x == y
+                if np.issubdtype(x.dtype, np.inexact):
+                    eq |= np.isnan(x) & np.isnan(y)
+                items = [(np.unravel_index(k, x.shape), k) for k in np.flatnonzero(~eq)]
+            else:
+                items = [(None, None)]
+            for idx, k in items:
+                old = y if k is None else x.copy()
+                if k is not None:
+                    old.flat[k] = y.flat[k]
+                flat = [v for _, v in leaves]
+                flat[j] = old.item() if isinstance(flat[j], (int, float, bool)) else old
+                variant = sc.replace(**{head: jax.tree_util.tree_unflatten(tree, flat)})
+                value = x if idx is None else x[idx]
+                if same(draw(variant)) and not carried(head, value, j, idx or ()):
+                    at = name + "".join(f"[{i}]" for i in idx) if idx is not None else name
+                    was = y if idx is None else y[idx]
+                    lost.append(f"{at} = {_fmt(value)} (nominal {_fmt(was)})")
+    return lost
+
+
+@partial(jax.jit, static_argnums=0)
+def _draw_keys(sampler, sc, keys):
+    """``sampler(key, sc)`` for every key, as one batch."""
+    return jax.vmap(lambda k: sampler(k, sc))(keys)
 
 
 @partial(jax.jit, static_argnums=0)

@@ -168,11 +168,24 @@ def _decode(template, value, where: str):
         return value
     if isinstance(template, (int, float)):  # a plain Python number (e.g. flexarm's c1)
         arr = _array(value, (), where)
-        return type(template)(arr.item()) if isinstance(template, float) else int(arr.item())
+        if isinstance(template, float):
+            return float(arr.item())
+        return int(_whole(arr, value, where).item())
     tmpl = np.asarray(template)
     import jax.numpy as jnp
 
-    return jnp.asarray(_array(value, tmpl.shape, where).astype(tmpl.dtype))
+    arr = _array(value, tmpl.shape, where)
+    if np.issubdtype(tmpl.dtype, np.integer):
+        arr = _whole(arr, value, where)
+    return jnp.asarray(arr.astype(tmpl.dtype))
+
+
+def _whole(arr, value, where) -> np.ndarray:
+    """``arr`` if every entry is a whole number (an integer gain, the MPC's horizon), else a
+    ValueError: truncating 10.7 to 10 would run a gain the file does not hold."""
+    if not np.all(arr == np.round(arr)):
+        raise ValueError(f"{where} must be a whole number (an integer field), got {value!r}")
+    return arr
 
 
 def _array(value, shape, where) -> np.ndarray:

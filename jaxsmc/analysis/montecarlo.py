@@ -13,16 +13,18 @@ import dataclasses
 import hashlib
 import json
 import sys
+from functools import partial
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc import __version__
 from jaxsmc.analysis.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
 from jaxsmc.reporting.stats import describe, wilson_interval
 from jaxsmc.sim import progress
-from jaxsmc.sim.batch import count_blocks, run_batch
+from jaxsmc.sim.batch import count_blocks, run_batch, sample
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
 
@@ -70,6 +72,9 @@ class MonteCarloResult:
     error_names: tuple = ()
     dt: float | None = None  # integration step, to say when samples diverged
     warnings: tuple = ()  # the dispersion's warnings (legal but noteworthy settings)
+    #: ``study(...)`` of the run (what determines each sample), saved, so that ``replay`` can
+    #: refuse a scenario or sampler other than the study's.
+    study: dict | None = dataclasses.field(default=None, repr=False, compare=False)
     #: (scenario, sampler) of the run, for ``replay``; not saved (a loaded result is given them).
     source: tuple | None = dataclasses.field(default=None, repr=False, compare=False)
 
@@ -84,10 +89,16 @@ class MonteCarloResult:
         return self.inputs
 
     def total(self, metric: str) -> np.ndarray:
-        """Per-sample ``metric`` summed over its components (error axes), shape (n,)."""
+        """Per-sample ``metric`` summed over its components (error axes), shape (n,).
+
+        A diverged sample's total is NaN: its ``metrics`` cover only the steps before its failure,
+        a partial value that would pass for a small one. So a mean over every sample is NaN, not a
+        flattering number, and ``np.argmax`` (the worst sample) finds a diverged one first.
+        """
         if metric not in self.metrics:
             raise ValueError(f"unknown metric {metric!r}; metrics are {sorted(self.metrics)}")
-        return np.asarray(self.metrics[metric], dtype=np.float64).reshape(self.n, -1).sum(axis=1)
+        total = np.asarray(self.metrics[metric], dtype=np.float64).reshape(self.n, -1).sum(axis=1)
+        return np.where(self.failed, np.nan, total)
 
     def summary(self) -> dict:
         """Statistics of every metric over the samples that did not diverge, plus the success rate.
@@ -144,7 +155,9 @@ class MonteCarloResult:
 
         A result from ``monte_carlo`` remembers its scenario and sampler; a loaded one needs
         ``scenario`` (the Scenario that was run, e.g. ``js.scenarios.get(name, **settings)``)
-        and, unless it was the registered dispersion, ``sampler``.
+        and, unless it was the registered dispersion, ``sampler``. A scenario or sampler other
+        than the study's (another setting, horizon or dispersion) is refused, saying what differs:
+        it would replay another sample.
         """
         from jaxsmc import scenarios
         from jaxsmc.sim.batch import draw
@@ -162,7 +175,18 @@ class MonteCarloResult:
             )
         if sc.controller.name != self.controller:
             sc = sc.replace(controller=self.controller)
+        given = scenario is not None or sampler is not None
         smp = sampler if sampler is not None else (smp or scenarios.sampler(sc.name))
+        if given and self.study is not None:
+            have = {k: v for k, v in self.study.items() if k not in _NOT_PER_SAMPLE}
+            want = study(sc, smp, self.n, self.seed, 0, None)
+            want = {k: v for k, v in want.items() if k not in _NOT_PER_SAMPLE}
+            if have != want:
+                raise ValueError(
+                    f"replay({i}): this scenario and sampler are not the study's, so sample {i} "
+                    f"would be another: {'; '.join(_differences(have, want))} (pass the scenario "
+                    "and sampler that were run)"
+                )
         return simulate(draw(sc, smp, seed_key(self.seed), int(i)), log_every=log_every)
 
     def _labels(self, m, metric: str = "iae"):
@@ -188,6 +212,7 @@ class MonteCarloResult:
             "error_names": list(self.error_names),
             "dt": self.dt,
             "warnings": list(self.warnings),
+            "study": self.study,
         }
         arrays = {f"metrics/{k}": v for k, v in self.metrics.items()}
         arrays |= {f"inputs/{k}": v for k, v in self.inputs.items()}
@@ -226,11 +251,17 @@ class MonteCarloResult:
                     tuple(meta["error_names"]),
                     meta.get("dt"),
                     tuple(meta.get("warnings", ())),
+                    study=meta.get("study"),
                 )
         except ResultsFolderError:
             raise
         except Exception as err:  # noqa: BLE001 - any unreadable file
             raise ResultsFolderError(f"cannot read Monte-Carlo result {path}: {err}") from err
+
+
+#: ``study`` keys that do not decide what one sample is (the run's size and layout, the metric
+#: set, the versions): ``replay`` ignores them.
+_NOT_PER_SAMPLE = ("n", "chunk_size", "metrics", "versions")
 
 
 def _leaf_digest(tree) -> str:
@@ -241,12 +272,30 @@ def _leaf_digest(tree) -> str:
     return h.hexdigest()[:16]
 
 
+@partial(jax.jit, static_argnums=1)
+def _first_draws(sc: Scenario, sampler, key):
+    """Samples 0-3 as the study draws them (scenarios, sensor-noise keys included)."""
+    return jax.vmap(lambda i: sample(sc, sampler, key, i)[0])(jnp.arange(4))
+
+
+def _draw_digests(sc: Scenario, sampler, seed) -> dict:
+    """Digests of samples 0-3 as drawn: their gains apart (controllers compared on the same
+    samples differ in them and nowhere else)."""
+    d = _first_draws(sc.core(), sampler, seed_key(seed))
+    rest = {f: getattr(d, f) for f in ("params", "model", "ref_params", "x0", "sensor_noise")}
+    return {
+        "dispersion draws": _leaf_digest({**rest, "noise_key": d.noise_key}),
+        "dispersion draws of the gains": _leaf_digest(d.gains),
+    }
+
+
 def study(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) -> dict:
     """Everything that determines the per-sample results, as JSON data (no function addresses).
 
     Gains are kept by value, so that a refused resume can say which gain changed; the dispersion
     and the array leaves (true plant, nominal model, reference, initial state, sensor noise) by
-    digest.
+    digest, and the first samples the sampler draws by digest too: a sampler function or a
+    ``finish`` hook is known by its name only, and a closure of that name may draw otherwise.
     """
     return {
         "versions": {"jaxsmc": __version__, "jax": jax.__version__},
@@ -267,6 +316,7 @@ def study(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) ->
         "gains": {k: np.asarray(v).tolist() for k, v in _flatten(sc.gains).items()},
         "digests": {
             "dispersion": hashlib.sha256(_sampler_id(sampler).encode()).hexdigest()[:16],
+            **_draw_digests(sc, sampler, seed),
             **{
                 f: _leaf_digest(getattr(sc, f))
                 for f in ("gains", "params", "model", "ref_params", "x0", "sensor_noise")
@@ -368,11 +418,57 @@ def check_run_size(n, chunk_size=None) -> tuple[int, int]:
 
 def prepare(sc: Scenario, sampler) -> list[str]:
     """Host-side checks of a study before any rollout: the scenario, then the dispersion against
-    it (support inside each parameter's valid range, declared virtual entries, stated windows).
-    Returns the dispersion's warnings."""
+    it (support inside each parameter's valid range, declared virtual entries, stated windows),
+    then that every setting made on a registered scenario reaches the samples (a setting the
+    dispersion replaces is refused: it would not run). Returns the dispersion's warnings."""
     sc.validate()
     check = getattr(sampler, "validate", None)
-    return list(check(sc) or []) if callable(check) else []
+    warnings = list(check(sc) or []) if callable(check) else []
+    nominal = _registered_nominal(sc)
+    if nominal is not None:
+        from jaxsmc.analysis.dispersion import lost_settings
+
+        lost = lost_settings(sc, nominal, sampler)
+        if lost:
+            more = f" (and {len(lost) - 1} more: {'; '.join(lost[1:4])})" if len(lost) > 1 else ""
+            raise ValueError(
+                f"{lost[0]}{more}: no sample of {sc.name}'s dispersion sees this setting, "
+                f"{_replaced_by(sampler, lost[0].split(' = ')[0])}, so it would not run. Change "
+                "the dispersion instead (--disp PATH.FIELD=VALUE, e.g. a 'choice' of one value; "
+                "Dispersion.replace_entry in Python; docs/robustness.md), or leave the setting out"
+            )
+    return warnings
+
+
+def _registered_nominal(sc: Scenario) -> Scenario | None:
+    """The registered scenario ``sc.name`` with ``sc``'s controller (None if not registered)."""
+    from jaxsmc import scenarios
+
+    if sc.name not in scenarios.names():
+        return None
+    nominal = scenarios.entry(sc.name).factory()
+    try:
+        return nominal.replace(controller=sc.controller.name)
+    except ValueError:  # a controller of the user's own: its gains have no registered nominal
+        return nominal.replace(controller=sc.controller, gains=sc.gains)
+
+
+def _replaced_by(sampler, at: str) -> str:
+    """What replaces the setting at path ``at``, in words."""
+    entries = [
+        e
+        for e in getattr(sampler, "entries", ())
+        for p in (e.path, *e.tied)
+        if at == p or at.startswith(p + "[") or at.startswith(p + ".")
+    ]
+    if entries:
+        e = entries[0]
+        return f"because its entry {e.path} ({e.describe()}, mode {e.mode!r}) draws it"
+    if getattr(sampler, "finish", None) is not None:
+        virtual = [e.path for e in sampler.entries if e.virtual]
+        made = f" from its entries {', '.join(virtual[:4])}" if virtual else ""
+        return f"because the dispersion's finish hook builds it{made}"
+    return "because the sampler replaces it"
 
 
 def monte_carlo(
@@ -435,6 +531,7 @@ def monte_carlo(
                     folder = _prepare_folder(out, want, fp, resume=True)
         result = _run(sc, sampler, n, seed, chunk_size, folder, progress, metrics, devices, fp)
         result.warnings = tuple(warnings)
+        result.study = want
         result.source = (sc, sampler)
         if folder is not None and proc == 0:
             result.save(folder / "result.npz")

@@ -55,13 +55,19 @@ class SensitivityResult:
     values: np.ndarray  # (n, d) sampled inputs
     metric: np.ndarray  # (n,)
     gradients: np.ndarray  # (n, d) ∂m/∂v
-    failed: np.ndarray  # (n,) samples that diverged (excluded)
+    failed: np.ndarray  # (n,) samples that diverged (excluded from every index)
     std: np.ndarray  # (d,)
     controller: str = ""
 
     @property
+    def overflowed(self) -> np.ndarray:
+        """(n,) samples that ran but whose gradient is not finite: their metric counts in the rank
+        and regression indices, not in the gradient index (their input is ``exploded``)."""
+        return ~self.failed & ~np.all(np.isfinite(self.gradients), axis=1)
+
+    @property
     def gradient_index(self) -> np.ndarray:
-        ok = ~self.failed
+        ok = ~self.failed & ~self.overflowed
         return np.mean(self.gradients[ok], axis=0) * self.std
 
     @property
@@ -86,7 +92,8 @@ class SensitivityResult:
         """Inputs whose pathwise gradient is far beyond what the samples support."""
         g, reg = np.abs(self.gradient_index), np.abs(self.regression_index)
         spread = float(np.std(self.metric[~self.failed])) if (~self.failed).any() else 0.0
-        return (g > 100 * np.nan_to_num(reg)) & (g > 10 * spread)
+        overflow = np.any(~np.isfinite(self.gradients[self.overflowed]), axis=0)
+        return ((g > 100 * np.nan_to_num(reg)) & (g > 10 * spread)) | overflow
 
     def ranking(self, by: str = "gradient") -> list[str]:
         key = {
@@ -146,7 +153,9 @@ def sensitivity(
     The samples are those of ``monte_carlo(sc, n, seed, sampler=dispersion)``: the same path
     (``jaxsmc.sim.batch.sample``), inputs and sensor noise. Diverged samples are counted
     (``failed``) and left out of every index; their ``metric`` holds the objective's failure
-    penalty, so that nothing downstream can read a failure as a good value.
+    penalty, so that nothing downstream can read a failure as a good value. A sample that ran but
+    whose gradient overflowed (``overflowed``) keeps its metric and is left out of the gradient
+    index only; the inputs whose gradient overflowed are ``exploded``.
     """
     if not isinstance(dispersion, Dispersion):
         raise ValueError(
@@ -167,12 +176,18 @@ def sensitivity(
         parts.append([np.asarray(a)[: len(idx)] for a in out])
     v, m, g, fail = (np.concatenate(p) for p in zip(*parts))
     g = np.where(dispersion.continuous[None, :], g, 0.0)
-    failed = (fail >= 0) | ~np.isfinite(m) | ~np.all(np.isfinite(g), axis=1)
+    failed = (fail >= 0) | ~np.isfinite(m)
     m = np.asarray(obj.penalised(m, failed))
     std = np.array([entry_std(e) for e in dispersion.entries])
+    overflowed = int((~failed & ~np.all(np.isfinite(g), axis=1)).sum())
     return SensitivityResult(
         dispersion.names,
-        f"{obj.describe()}; {int(failed.sum())} diverged samples left out",
+        f"{obj.describe()}; {int(failed.sum())} diverged samples left out"
+        + (
+            f"; {overflowed} samples' gradients overflowed (left out of the gradient index)"
+            if overflowed
+            else ""
+        ),
         v,
         m,
         g,
