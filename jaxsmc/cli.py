@@ -31,6 +31,8 @@ EPILOG = """examples:
 
 STUDY = "study.json"
 STUDY_FORMAT = "jaxsmc-study/1"
+#: The report's optional sections of a study folder's last report: a resume keeps them.
+REPORT_SECTIONS = "report_sections.json"
 #: Past these a run is refused unless --force (stated in --help).
 LIMIT_SAMPLE_STEPS = 10**12  # ~2 days at the 5-6 M sample-steps/s measured here on 2 cores
 LIMIT_DISK_BYTES = 100 * 2**30
@@ -148,11 +150,16 @@ def cmd_simulate(args) -> int:
             if given is not None:
                 raise ValueError(f"{flag} needs --sample I (which Monte-Carlo sample to replay)")
     else:
-        from jaxsmc.analysis.montecarlo import prepare
+        from jaxsmc.analysis.montecarlo import MAX_SAMPLES, prepare
         from jaxsmc.sim.batch import draw
         from jaxsmc.sim.keys import check_seed, seed_key
 
         seed = check_seed(0 if args.seed is None else args.seed)
+        if args.sample >= MAX_SAMPLES:
+            raise ValueError(
+                f"--sample must be below {MAX_SAMPLES} (the largest Monte-Carlo study), "
+                f"got {args.sample}"
+            )
         sampler = _dispersion(args, sc)
         for w in prepare(sc, sampler):
             print(f"jaxsmc: warning: {w}", file=sys.stderr)
@@ -243,6 +250,11 @@ def _controller_names(args, sc) -> list[str]:
             sc.controller_named(c)
         if len(set(names)) != len(names):
             raise ValueError(f"--controllers names a controller twice: {args.controllers!r}")
+        if getattr(args, "controller", None) and args.controller not in names:
+            raise ValueError(
+                f"--controller {args.controller} is not among --controllers {args.controllers}: "
+                "name it there too (it is the baseline), or leave --controller out"
+            )
     else:
         names = [sc.controller.name]
     if sc.controller.name in names:  # the scenario's (the paper's) controller is the baseline
@@ -379,6 +391,11 @@ def cmd_montecarlo(args) -> int:
             f"--metric: unknown metric {args.metric!r}; this scenario has "
             f"{', '.join(est['metrics'])}"
         )
+    if args.sensitivity == 1:
+        raise ValueError(
+            "--sensitivity needs at least 2 samples (a rank correlation over one sample is "
+            "meaningless), got 1"
+        )
     for what, v in (("--sensitivity", args.sensitivity), ("--worst-case", args.worst_case)):
         if v and not args.out:
             raise ValueError(f"{what} adds a section to the report: give --out DIR too")
@@ -443,6 +460,7 @@ def cmd_montecarlo(args) -> int:
         results = [comparison.results[c] for c in names]
         print(f"  criterion: {results[0].success_text}")
         if out is not None:
+            _keep_report_sections(args, out)
             sens = worst = None
             if args.sensitivity:
                 from jaxsmc.analysis.sensitivity import sensitivity
@@ -461,6 +479,10 @@ def cmd_montecarlo(args) -> int:
                     steps=20,
                     seed=args.seed,
                 )
+            write_atomic(
+                out / REPORT_SECTIONS,
+                json.dumps({"sensitivity": args.sensitivity, "worst_case": args.worst_case}),
+            )
             report = write_report(
                 results,
                 out,
@@ -475,6 +497,24 @@ def cmd_montecarlo(args) -> int:
             )
             print(f"report: {report}")
     return 0
+
+
+def _keep_report_sections(args, out: Path) -> None:
+    """A resumed study keeps its report's sensitivity and worst-case sections unless the command
+    says otherwise (``--sensitivity 0`` drops one): a resume must not lose them."""
+    from jaxsmc.analysis.storage import read_json
+
+    path = out / REPORT_SECTIONS
+    before = read_json(path, "report sections") if args.resume and path.exists() else {}
+    for flag, attr in (("--sensitivity", "sensitivity"), ("--worst-case", "worst_case")):
+        if getattr(args, attr) is None:
+            setattr(args, attr, int(before.get(attr) or 0))
+            if getattr(args, attr):
+                print(
+                    f"jaxsmc: note: {flag} {getattr(args, attr)}, as in this study's last report "
+                    f"({flag} 0 leaves the section out)",
+                    file=sys.stderr,
+                )
 
 
 def _print_summary(mc, metric: str) -> None:
@@ -825,17 +865,19 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--sensitivity",
         type=_nonnegative,
-        default=0,
+        default=None,
         metavar="N",
-        help="add gradient + rank sensitivity over N samples to the report (default 0: none)",
+        help="add gradient + rank sensitivity over N >= 2 samples to the report (default: none, "
+        "or with --resume the study's last report's N; 0: none)",
     )
     sp.add_argument(
         "--worst-case",
         type=_nonnegative,
-        default=0,
+        default=None,
         metavar="STARTS",
         help="add a worst-case search to the report: projected gradient ascent from STARTS "
-        "Monte-Carlo samples against a random search of the same cost (default 0: none)",
+        "Monte-Carlo samples against a random search of the same cost (default: none, or with "
+        "--resume the study's last report's STARTS; 0: none)",
     )
     sp.add_argument(
         "--envelope",

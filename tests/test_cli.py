@@ -85,8 +85,9 @@ def test_montecarlo_report_and_resume(tmp_path):
         "--disp",
         "params.Ks1.low=0.5",
     ]
-    first = _cli(*args, "--resume")
+    first = _cli(*args, "--resume", "--sensitivity", "2")
     report = (out / "report.md").read_text()
+    assert "## Sensitivity of" in report
     readme = (out / "README.txt").read_text()  # says what each file of the folder is
     for f in out.iterdir():
         if f.name != "README.txt":
@@ -111,6 +112,8 @@ def test_montecarlo_report_and_resume(tmp_path):
     assert first == again
     assert "Error envelopes" not in (out / "report.md").read_text()
     assert not (out / "error_envelopes.png").exists()  # not left over from the first report
+    # the resume keeps the first report's sensitivity section (nothing computed is lost)
+    assert "## Sensitivity of" in (out / "report.md").read_text()
     for f in files:
         assert (out / f).read_bytes() == before[f], f
     a = np.load(out / "runs" / "smc" / "result.npz")

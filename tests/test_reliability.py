@@ -272,6 +272,9 @@ def test_corrupted_chunk_on_resume_names_it(tmp_path):
         (["--json", "/tmp"], "is a folder"),
         (["--log-every", "0"], "positive integer"),
         (["--log-every", "7"], "nearest that fit"),
+        (["--sample", "4294967296"], "--sample must be below 2146435072"),
+        (["--set", "controller=smc"], "controller is not a setting"),
+        (["--set", "sensor_noise=[0.1,0.1,0.1]"], "measured output's shape (8,)"),
     ],
 )
 def test_simulate_bad_outputs_refused_before_running(extra, match):
@@ -295,6 +298,8 @@ def test_default_log_interval_fits_any_horizon():
         (["--envelope", "-1"], "--envelope"),
         (["--chunk-size", "0"], "--chunk-size"),
         (["--out", "/proc/jaxsmc-out"], "cannot write"),
+        (["--controller", "mpc", "--controllers", "smc,asmc"], "--controller mpc is not among"),
+        (["--sensitivity", "1"], "at least 2 samples"),
     ],
 )
 def test_montecarlo_arguments_checked_before_any_rollout(tmp_path, extra, match):

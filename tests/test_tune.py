@@ -261,6 +261,9 @@ def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
          "already holds a tuning result"),
         (["tune", "flexarm-tracking", "--objective", "cvar95:nosuch"], "unknown metric 'nosuch'"),
         (["tune", "flexarm-tracking", "--bound", "k11=1,2"], "strictly inside"),
+        (["tune", "flexarm-tracking", "--lr", "inf"], "learning_rate must be a finite number"),
+        (["tune", "flexarm-tracking", "--controller", "mpc", "--eps", "0.1,0.01"],
+         "mpc has no switching terms"),
     ):  # fmt: skip
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()

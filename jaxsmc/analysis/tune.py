@@ -828,10 +828,10 @@ def tune(
     check_run_size(n_val + n_train * (steps if fresh else 1))
     obj = tune_objective(objective)
     if optimizer is None:
-        if not (isinstance(learning_rate, (int, float)) and learning_rate > 0):
-            raise ValueError(f"learning_rate must be > 0, got {learning_rate!r}")
-        if not (isinstance(max_grad_norm, (int, float)) and max_grad_norm > 0):
-            raise ValueError(f"max_grad_norm must be > 0, got {max_grad_norm!r}")
+        for name, v in (("learning_rate", learning_rate), ("max_grad_norm", max_grad_norm)):
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if not (ok and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         optimizer = optax.chain(
             optax.clip_by_global_norm(max_grad_norm),
             optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate),
@@ -846,6 +846,11 @@ def tune(
     if surrogate not in (None, "tanh", "sat"):
         raise ValueError(f"surrogate must be 'tanh', 'sat' or None, got {surrogate!r}")
     smooth = surrogate is not None and _has_switching(sc.gains)
+    if eps is not None and not _has_switching(sc.gains):
+        raise ValueError(
+            f"eps (surrogate width) = {eps!r} would have no effect: {sc.controller.name} has no "
+            "switching terms to smooth; leave it out"
+        )
     eps0 = _eps_default(sc.gains)
     schedule = _schedule((eps0, eps0 / 100) if eps is None else eps, steps)
     if not np.all(np.isfinite(schedule) & (schedule > 0)):

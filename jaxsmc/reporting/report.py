@@ -85,6 +85,7 @@ def write_table(path: Path, table: dict) -> Path:
 
 
 ENVELOPE_FIGURE = "error_envelopes.png"
+INPUTS_FIGURE = "metric_vs_inputs.png"
 
 
 def envelopes(sc, sampler, seed: int, n_traj: int = 64, points: int = 200) -> dict:
@@ -144,8 +145,7 @@ def write_report(
             if mc.controller not in runs:
                 runs[mc.controller] = scenario.replace(controller=mc.controller)
         figs.append(_envelope_figure(results, runs, sampler, n_envelope, out, progress))
-    else:  # a resumed study's folder keeps no figure of an earlier report that this one lacks
-        (out / ENVELOPE_FIGURE).unlink(missing_ok=True)
+
     inputs = input_table(results[0])
     cats = categories(sampler, inputs)
     top = _top_inputs(results[0], inputs, metric, cats)
@@ -163,6 +163,11 @@ def write_report(
         lines += ["", f"## {heading}", "", f"![{heading}]({f})"]
     lines += _failures_section(results, inputs, top, cats)
     lines += ["", "## Files", "", files, ""]
+    # a resumed study's folder keeps no figure of an earlier report that this one lacks (another
+    # --metric, no envelopes): README.txt lists every PNG as the report's
+    mine = {*out.glob("*_distribution.png"), out / ENVELOPE_FIGURE, out / INPUTS_FIGURE}
+    for png in mine - {out / f for _, f in figs}:
+        png.unlink(missing_ok=True)
     path = out / "report.md"
     path.write_text("\n".join(lines))
     write_readme(out)
@@ -176,6 +181,10 @@ _FILES = (
     ("samples_*", "one row per sample and controller: every metric, divergence step, success"),
     ("inputs.*", "one row per sample: the sampled inputs (dispersion values)"),
     ("*.png", "the report's figures"),
+    (
+        "report_sections.json",
+        "the report's optional sections (sensitivity, worst case): kept on --resume",
+    ),
     (".lock", "the writer lock (flock): a second run writing here at the same time is refused"),
     (
         "study.json",
@@ -397,7 +406,7 @@ def _inputs_figure(results, inputs: dict, top: list, metric: str, out: Path, cat
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7, markerscale=3)
     fig.suptitle(f"{metric.upper()} against the most influential inputs")
-    return "Metric against the top inputs", save(fig, out / "metric_vs_inputs.png").name
+    return "Metric against the top inputs", save(fig, out / INPUTS_FIGURE).name
 
 
 def _conclusion(results, summaries: dict, metric: str, inputs: dict, top: list, cats) -> list:

@@ -119,7 +119,6 @@ SCALAR_SETTINGS = (
     "dt",
     "control_dt",
     "integrator",
-    "controller",
     "sensor_noise",
     "x0",
     "switching",
@@ -132,7 +131,7 @@ TREE_SETTINGS = ("params", "gains", "model", "ref_params")
 
 def _settable_text() -> str:
     return (
-        "settable: t_final, dt, control_dt, integrator, controller (a name), sensor_noise, x0, "
+        "settable: t_final, dt, control_dt, integrator, sensor_noise, x0, "
         "switching (sign|sat|tanh), switching_eps, discretization (explicit|implicit), and dotted "
         f"{', '.join(f'{t}.<field>' for t in TREE_SETTINGS)} leaves (e.g. params.<name>; a bare "
         "plant-parameter name also works)"
@@ -275,14 +274,13 @@ def _scalar(sc: Scenario, key: str, value) -> Scenario:
         if arr.ndim:
             raise ValueError(f"setting {key!r} must be a number, got {value!r}")
         return sc.replace(**{key: float(arr)})
-    if key in ("controller", "integrator"):
+    if key == "integrator":
         if not isinstance(value, str):
             raise ValueError(f"{key} must be a name, got {value!r}")
-        if key == "integrator":
-            from jaxsmc.sim.scenario import INTEGRATORS
+        from jaxsmc.sim.scenario import INTEGRATORS
 
-            check_choice("integrator", value, INTEGRATORS)
-        return sc.replace(**{key: value})
+        check_choice("integrator", value, INTEGRATORS)
+        return sc.replace(integrator=value)
     if key == "sensor_noise":
         return sc.replace(sensor_noise=None if value is None else _numbers(key, value))
     if key in ("switching", "switching_eps"):
@@ -312,7 +310,7 @@ def _scalar(sc: Scenario, key: str, value) -> Scenario:
 
 
 def override(sc: Scenario, key: str, value) -> Scenario:
-    """Set one input by name: ``t_final``, ``controller`` (a name), ``x0``, ``gains.k11``,
+    """Set one input by name: ``t_final``, ``x0``, ``gains.k11``,
     ``params.faults``, or a bare plant-parameter name (``faults``, looked up in ``params``).
     ``switching`` ('sign' — the paper's —, 'sat', 'tanh') and ``switching_eps`` (the width ε, a
     traced leaf) select the switching of every sign term of a sliding-mode controller,
@@ -328,6 +326,12 @@ def override(sc: Scenario, key: str, value) -> Scenario:
         raise ValueError(f"a setting name must be a non-empty string, got {key!r}")
     path = key.split(".")
     scenario_fields = {f.name for f in dataclasses.fields(sc)}
+    if key == "controller":
+        raise ValueError(
+            "controller is not a setting: pass it on its own (scenarios.get(name, controller=...), "
+            "--controller or --controllers), since another controller brings its own default "
+            "gains, and every gains/switching setting made before it would be dropped"
+        )
     if key in SCALAR_SETTINGS:
         return _scalar(sc, key, value)
     if key.startswith("x0["):  # one entry of the initial state

@@ -154,6 +154,18 @@ class Scenario:
         check_finite("x0", self.x0)
         if self.sensor_noise is not None:
             check_nonnegative("sensor_noise", self.sensor_noise)
+            y = jax.eval_shape(lambda: self.plant.output(self.x0, self.params))
+            if isinstance(y, jax.ShapeDtypeStruct):  # one output array: the noise broadcasts to it
+                shape = np.shape(self.sensor_noise)
+                try:
+                    fits = np.broadcast_shapes(shape, y.shape) == y.shape
+                except ValueError:
+                    fits = False
+                if not fits:
+                    raise ValueError(
+                        f"sensor_noise must have the measured output's shape {y.shape} (or one "
+                        f"value for all), got shape {shape}"
+                    )
         if len(jax.tree_util.tree_leaves(self.x0)) != 1:
             return self  # a structured state (a pytree of arrays): each leaf checked finite above
         x0 = np.asarray(jax.tree_util.tree_leaves(self.x0)[0])
