@@ -27,6 +27,8 @@ def check(args) -> list[str]:
             f"--loops: unknown loop {unknown[0] if unknown else args.loops!r}; "
             f"choose from {', '.join(harness.LOOPS)}"
         )
+    if len(set(loops)) != len(loops):
+        raise ValueError(f"--loops names a loop twice: {args.loops!r}")
     if args.devices is not None and args.devices < 1:
         raise ValueError(f"--devices must be >= 1, got {args.devices}")
     if args.json:

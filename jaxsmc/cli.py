@@ -31,6 +31,8 @@ EPILOG = """examples:
 
 STUDY = "study.json"
 STUDY_FORMAT = "jaxsmc-study/1"
+#: The most rows `jaxsmc simulate` logs (about 0.5 GB for a 12-state plant): beyond, refused.
+MAX_LOG_ROWS = 5_000_000
 #: The report's optional sections of a study folder's last report: a resume keeps them.
 REPORT_SECTIONS = "report_sections.json"
 #: Past these a run is refused unless --force (stated in --help).
@@ -168,6 +170,13 @@ def cmd_simulate(args) -> int:
         log_every = log_interval(sc, 10)
     else:
         log_every = check_log_every(sc, args.log_every)
+    rows = sc.n_steps // log_every + 1
+    if rows > MAX_LOG_ROWS:
+        raise ValueError(
+            f"this run would log {rows:.3g} rows ({sc.n_steps:.3g} steps, every {log_every}), more "
+            f"than the {MAX_LOG_ROWS:.0e} a trajectory holds in memory: pass a larger --log-every "
+            "or a coarser --set dt"
+        )
     for what, path in (("--json", args.json), ("--plot", args.plot)):
         if path:
             check_writable(path, what, folder=False)
@@ -199,6 +208,18 @@ def cmd_simulate(args) -> int:
                 {
                     "scenario": sc.name,
                     "controller": sc.controller.name,
+                    # what was run, so that the file can be traced back to its command
+                    "run": {
+                        "sample": args.sample,
+                        "seed": None if args.sample is None else seed,
+                        "set": list(args.set or []),
+                        "disp": list(args.disp or []),
+                        "dispersion_file": args.dispersion,
+                        "gains_file": getattr(args, "gains", None),
+                        "t_final": sc.t_final,
+                        "dt": sc.dt,
+                        "version": js.__version__,
+                    },
                     "fail_step": tr.fail_step,
                     "metrics": _jsonable(tr.metrics),
                     "t": tr.t.tolist(),
@@ -494,9 +515,19 @@ def cmd_montecarlo(args) -> int:
                 sensitivity=sens,
                 worst=worst,
                 progress=not args.quiet,
+                settings=_settings_text(args),
             )
             print(f"report: {report}")
     return 0
+
+
+def _settings_text(args) -> str:
+    """The run's settings as command-line flags (for the report and its replay command)."""
+    import shlex
+
+    flags = [("--set", v) for v in args.set or []] + [("--disp", v) for v in args.disp or []]
+    flags += [(f, v) for f, v in (("--dispersion", args.dispersion), ("--gains", args.gains)) if v]
+    return " ".join(f"{f} {shlex.quote(str(v))}" for f, v in flags)
 
 
 def _keep_report_sections(args, out: Path) -> None:

@@ -88,6 +88,7 @@ def test_montecarlo_report_and_resume(tmp_path):
     first = _cli(*args, "--resume", "--sensitivity", "2")
     report = (out / "report.md").read_text()
     assert "## Sensitivity of" in report
+    assert "Settings: `--set t_final=0.3 --disp params.Ks1.low=0.5`." in report
     readme = (out / "README.txt").read_text()  # says what each file of the folder is
     for f in out.iterdir():
         if f.name != "README.txt":

@@ -51,8 +51,15 @@ def test_correlated_draws_keep_marginals_and_correlate_ranks():
     rho = stats.spearmanr(v[:, 0], v[:, 1]).statistic
     assert 0.7 < rho < 0.85
     assert stats.kstest(v[:, 0], stats.uniform(0.8, 0.4).cdf).pvalue > 1e-3
-    with pytest.raises(ValueError, match="positive definite"):
+    with pytest.raises(
+        ValueError, match=r"params.m and params.d must be a number in \[-1, 1\], got 1.5"
+    ):
         DISP.correlated({("params.m", "params.d"): 1.5})
+    with pytest.raises(ValueError, match="params.m and params.m must be 1"):
+        DISP.correlated({("params.m", "params.m"): 0.5})
+    with pytest.raises(ValueError, match="positive definite.*cannot hold together"):
+        DISP.correlated({("params.m", "params.d"): 0.9, ("params.m", "params.w"): 0.9,
+                         ("params.d", "params.w"): -0.9})  # fmt: skip
 
 
 def test_bad_entries_are_refused():

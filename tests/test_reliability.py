@@ -274,6 +274,7 @@ def test_corrupted_chunk_on_resume_names_it(tmp_path):
         (["--log-every", "7"], "nearest that fit"),
         (["--sample", "4294967296"], "--sample must be below 2146435072"),
         (["--set", "controller=smc"], "controller is not a setting"),
+        (["--set", "dt=1e-9", "--set", "control_dt=1e-9"], "more than the 5e+06 a trajectory"),
         (["--set", "sensor_noise=[0.1,0.1,0.1]"], "measured output's shape (8,)"),
     ],
 )
@@ -400,6 +401,8 @@ def test_help_of_every_subcommand(cmd):
 def test_bench_bad_option_is_one_line():
     r = _run("bench", "--loops", "nope")
     assert r.returncode == 2 and "unknown loop" in r.stderr
+    r = _run("bench", "--loops", "lv,lv")
+    assert r.returncode == 2 and "names a loop twice" in r.stderr
 
 
 def test_static_gain_settings_change_the_fingerprint(tmp_path):

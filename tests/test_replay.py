@@ -60,8 +60,11 @@ def test_simulate_sample_on_the_command_line(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert "Monte-Carlo sample 3 of seed 11" in r.stdout
-    iae = np.asarray(json.loads(out.read_text())["metrics"]["iae"])
+    record = json.loads(out.read_text())
+    iae = np.asarray(record["metrics"]["iae"])
     np.testing.assert_allclose(iae, mc.metrics["iae"][3], rtol=1e-5)
+    run = record["run"]  # the file says what was run
+    assert (run["sample"], run["seed"], run["set"], run["t_final"]) == (3, 11, ["t_final=0.3"], 0.3)
     r = _cli("simulate", "flexarm-tracking", "--seed", "4")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
     assert "--seed needs --sample" in r.stderr

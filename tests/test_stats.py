@@ -37,6 +37,10 @@ def test_paired_interval_covers_true_difference():
         unpaired.append(2 * 1.96 * np.sqrt(a.var(ddof=1) / 200 + b.var(ddof=1) / 200))
     assert 0.92 <= covered / trials <= 0.98
     assert np.mean(widths) < 0.1 * np.mean(unpaired)
+    # every difference the same: z is 0 for none, and carries the difference's sign otherwise
+    same = np.ones(5)
+    assert stats.paired_difference(same, same)["z"] == 0.0
+    assert stats.paired_difference(same, same + 0.5)["z"] == -np.inf
 
 
 def test_cvar_bootstrap_and_sample_size():

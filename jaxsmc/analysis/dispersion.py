@@ -317,10 +317,24 @@ class Dispersion:
             d = len(self.entries)
             if c.shape != (d, d):
                 raise ValueError(f"correlation must be {d}×{d} (one row per entry), got {c.shape}")
+            bad = np.argwhere(~np.isfinite(c) | (np.abs(c) > 1))
+            if len(bad):
+                i, j = bad[0]
+                raise ValueError(
+                    f"correlation of {names[i]} and {names[j]} must be a number in [-1, 1], "
+                    f"got {c[i, j]:g}"
+                )
             if not np.allclose(c, c.T) or not np.allclose(np.diag(c), 1.0):
-                raise ValueError("correlation must be symmetric with a unit diagonal")
+                i, j = np.argwhere(~np.isclose(c, c.T) | (np.eye(d, dtype=bool) & (c != 1)))[0]
+                what = "1 (an entry with itself)" if i == j else f"{c[j, i]:g} (symmetric)"
+                raise ValueError(
+                    f"correlation of {names[i]} and {names[j]} must be {what}, got {c[i, j]:g}"
+                )
             if np.linalg.eigvalsh(c).min() <= 0:
-                raise ValueError("correlation must be positive definite")
+                raise ValueError(
+                    "correlation matrix must be positive definite: these pairwise correlations "
+                    f"cannot hold together ({_pairs(names, c)})"
+                )
             object.__setattr__(self, "correlation", tuple(map(tuple, c.tolist())))
 
     # -- structure -------------------------------------------------------------------------------
@@ -716,6 +730,17 @@ def _draw_keys(sampler, sc, keys):
 def _apply_rows(disp, sc, rows):
     """``disp.apply(sc, row)`` for every row of ``rows`` (n, d), as one batch."""
     return jax.vmap(lambda row: disp.apply(sc, row))(rows)
+
+
+def _pairs(names, c) -> str:
+    """The off-diagonal correlations of ``c``, in words (at most four)."""
+    out = [
+        f"{names[i]}~{names[j]} {c[i, j]:g}"
+        for i in range(len(names))
+        for j in range(i + 1, len(names))
+        if c[i, j]
+    ]
+    return ", ".join(out[:4]) + (f" and {len(out) - 4} more" if len(out) > 4 else "")
 
 
 def _fmt(a) -> str:

@@ -119,6 +119,7 @@ def write_report(
     worst=None,
     scenarios: dict | None = None,
     progress: bool = False,
+    settings: str = "",
 ) -> Path:
     """Write the report folder for one or several MonteCarloResults (one per controller, same
     samples): summary.json, samples_<controller>.(parquet|csv), inputs.(parquet|csv), figures and
@@ -126,7 +127,9 @@ def write_report(
     included}) and ``sampler`` it adds error envelopes of the first min(``n_envelope``, n)
     samples, which it runs again with logging (``n_envelope=0``: no envelopes, no re-run; the
     re-run costs whole blocks, ``envelope_lanes``); ``progress`` says so on stderr while it runs.
-    ``sensitivity`` (a SensitivityResult) and ``worst`` (a WorstCaseResult) add their sections."""
+    ``sensitivity`` (a SensitivityResult) and ``worst`` (a WorstCaseResult) add their sections.
+    ``settings``: the command-line settings of the run (``--set``/``--disp``/``--gains`` ...),
+    stated in the report and in its replay command."""
     results = [results] if isinstance(results, MonteCarloResult) else list(results)
     if isinstance(n_envelope, bool) or not isinstance(n_envelope, (int, np.integer)):
         raise ValueError(f"n_envelope must be an integer >= 0, got {n_envelope!r}")
@@ -152,6 +155,8 @@ def write_report(
     if top:
         figs.append(_inputs_figure(results, inputs, top, metric, out, cats))
     lines = _summary_section(results, summaries, metric, title)
+    if settings:
+        lines[4:4] = [f"Settings: `{settings}`.", ""]
     lines[2:2] = _conclusion(results, summaries, metric, inputs, top, cats)
     if len(results) > 1:
         lines += _comparison_section(results, metric)
@@ -161,7 +166,7 @@ def write_report(
         lines += _worst_section(worst)
     for heading, f in figs:
         lines += ["", f"## {heading}", "", f"![{heading}]({f})"]
-    lines += _failures_section(results, inputs, top, cats)
+    lines += _failures_section(results, inputs, top, cats, settings)
     lines += ["", "## Files", "", files, ""]
     # a resumed study's folder keeps no figure of an earlier report that this one lacks (another
     # --metric, no envelopes): README.txt lists every PNG as the report's
@@ -551,7 +556,9 @@ def _worst_section(worst) -> list:
     ]
 
 
-def _failures_section(results, inputs: dict, top: list, cats: dict | None = None) -> list:
+def _failures_section(
+    results, inputs: dict, top: list, cats: dict | None = None, settings: str = ""
+) -> list:
     first = results[0]
     lines = ["", "## Failures", ""]
     fail_rows = [(mc, i) for mc in results for i in np.flatnonzero(~mc.success)[:10]]
@@ -561,7 +568,8 @@ def _failures_section(results, inputs: dict, top: list, cats: dict | None = None
     lines += [
         "Unsuccessful samples (first 10 per controller), with their most influential "
         f"inputs; replay sample i with `mc.replay(i)` or `jaxsmc simulate {first.scenario} "
-        f"--controller C --sample i --seed {first.seed}` (plus the run's --set/--disp).",
+        f"--controller C --sample i --seed {first.seed}"
+        + (f" {settings}`." if settings else "` (plus the run's --set/--disp, if any)."),
         "",
         "| controller | sample | diverged at step | " + " | ".join(keys) + " |",
         "|---|---|---|" + "---|" * len(keys),

@@ -185,7 +185,8 @@ def paired_difference(a, b, level: float = 0.95) -> dict:
         "se": se,
         "ci": [mean - z * se, mean + z * se],
         "share_a_better": frac,
-        "z": mean / se if se > 0 else float("inf"),
+        # se = 0: every difference is the same; z is 0 for none, ±inf (certain) otherwise
+        "z": mean / se if se > 0 else (math.copysign(math.inf, mean) if mean else 0.0),
     }
 
 
