@@ -313,8 +313,8 @@ cmp = js.compare(NAME, n=N_SAMPLES, seed=0, progress=False)
 print(cmp.table("iae"))
 smc_tr = js.simulate(sc.replace(controller="smc"), log_every=10)
 fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.8))
-iae_all = np.concatenate([r.total("iae") for r in cmp.results.values()])
-tv_all = np.log10(np.concatenate([r.total("tv_rate") for r in cmp.results.values()]))
+iae_all = np.concatenate([r.total("iae")[~r.failed] for r in cmp.results.values()])
+tv_all = np.log10(np.concatenate([r.total("tv_rate")[~r.failed] for r in cmp.results.values()]))
 for name, res in cmp.results.items():
     ok = ~res.failed
     a.hist(res.total("iae")[ok], bins=np.linspace(iae_all.min(), iae_all.max(), 21),

@@ -75,8 +75,9 @@ for path, law, unit, doc in js.scenarios.sampler(sc.name).table():
 
 # %%
 mc = js.monte_carlo(sc, n=N, seed=0, progress=False)
-iae = mc.total("iae")  # per sample, summed over the four error components
-print(f"mean IAE over {mc.n} samples: {iae.mean():.4g} rad·s")
+iae = mc.total("iae")  # per sample, summed over the four error components (NaN: diverged)
+print(f"mean IAE over the {np.sum(~mc.failed)} of {mc.n} samples that did not diverge: "
+      f"{iae[~mc.failed].mean():.4g} rad·s")  # fmt: skip
 
 # %% [markdown]
 # ## 4. Summary: success rate with its interval, and percentiles of every metric
@@ -117,6 +118,9 @@ fig.tight_layout()
 cmp = js.compare(sc, controllers=["asosmc", "smc"], n=N, seed=0, progress=False)
 print(cmp.table("iae"))
 base, other = cmp.results["asosmc"].total("iae"), cmp.results["smc"].total("iae")
+ran = ~np.isnan(base) & ~np.isnan(other)  # total() is NaN for a diverged sample
+print(f"{np.sum(~ran)} of {N} samples diverged under one controller (left out of the plot)")
+base, other = base[ran], other[ran]
 fig, ax = plt.subplots(figsize=(5, 4.5))
 ax.scatter(base, other, s=10, label="one sample")
 lim = [min(base.min(), other.min()), max(base.max(), other.max())]

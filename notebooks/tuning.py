@@ -104,5 +104,6 @@ tuned = js.load_gains(folder / "gains.json")
 check = js.scenarios.get("flexarm-regulation", gains=tuned, t_final=T_FINAL, integrator=INTEGRATOR)
 for label, s in (("paper", res.scenario_with("paper")), ("tuned", check)):
     mc = js.monte_carlo(s, n=N_VAL, seed=1, progress=False, metrics=METRICS)
-    iae = mc.total("iae")
-    print(f"seed 1, {label}: mean IAE {iae.mean():.4g}, CVaR95 IAE {cvar(iae):.4g}")
+    iae = mc.total("iae")[~mc.failed]  # NaN for a diverged sample: counted apart
+    print(f"seed 1, {label}: mean IAE {iae.mean():.4g}, CVaR95 IAE {cvar(iae):.4g}, "
+          f"{mc.failed.sum()} diverged")  # fmt: skip

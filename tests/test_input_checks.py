@@ -358,12 +358,14 @@ def test_settable_fields_still_work():
         ("B11", 4.5),
         ("model.B11", 4.0),
         ("ref_params.amp", [0.1, 0.1]),
-        ("controller", "smc"),
     ]:
         sc = scenarios.override(sc, key, value)
     sc.validate()
     assert sc.t_final == 1.0 and isinstance(sc.t_final, float) and sc.params.B11 == 4.5
-    assert sc.controller.name == "smc" and sc.integrator == "euler"
+    assert sc.integrator == "euler"
+    # a controller is named on its own: as a setting it would drop the gains set before it
+    with pytest.raises(ValueError, match="controller is not a setting"):
+        scenarios.override(sc, "controller", "smc")
     g = scenarios.override(toy.scenario(), "gains.k", 2).gains
     assert g.k == 2.0 and isinstance(g.k, float)
     assert scenarios.override(toy.scenario(), "ref_params", 1).ref_params == 1.0

@@ -90,8 +90,10 @@ def _expected_quickstart() -> str:
     import jaxsmc as js
 
     sc = js.scenarios.get("flexarm-regulation", t_final=2.0)
-    iae = js.monte_carlo(sc, n=16, seed=0, progress=False).total("iae")
-    return f"mean IAE over 16 samples: {iae.mean():.4g} rad·s"
+    mc = js.monte_carlo(sc, n=16, seed=0, progress=False)
+    ok = ~mc.failed
+    mean = mc.total("iae")[ok].mean()
+    return f"mean IAE over the {ok.sum()} of 16 samples that did not diverge: {mean:.4g} rad·s"
 
 
 def _expected_bring_your_own_plant() -> str:

@@ -151,7 +151,8 @@ class MonteCarloResult:
         scenario the study drew for it (the same inputs and sensor noise, bit for bit). The single
         run is compiled apart from the batch, so its metrics equal the study's to rounding: 1e-5
         relative for asosmc on flexarm-tracking in float32, but a sign-switching law amplifies
-        one-ulp differences (smc there: 1e-3) — run ``astype(jnp.float64)`` for a closer match.
+        one-ulp differences (smc: 1e-3 there, 2.5e-2 in a 1 s regulation run) — run
+        ``astype(jnp.float64)`` for a closer match.
 
         A result from ``monte_carlo`` remembers its scenario and sampler; a loaded one needs
         ``scenario`` (the Scenario that was run, e.g. ``js.scenarios.get(name, **settings)``)
