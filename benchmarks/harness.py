@@ -36,6 +36,7 @@ import json
 import math
 import os
 import platform
+import re
 import resource
 import statistics
 import subprocess
@@ -562,7 +563,10 @@ def cpu_xla_flags(devices: int) -> str:
     """The XLA flags of the jaxsmc children on a CPU host: one host device per core, as
     ``jaxsmc.use_cpu_cores`` gives the command line, the studies and the notebooks (``run_batch``
     shards the samples over them; a single device's loop kernels stay on one thread)."""
-    return f"--xla_force_host_platform_device_count={devices}" if devices > 1 else ""
+    return f"--xla_force_host_platform_device_count={devices}"
+
+
+_DEVICE_COUNT = re.compile(r"--xla_force_host_platform_device_count=\S*")
 
 
 def _child_env(
@@ -578,7 +582,10 @@ def _child_env(
         env.pop("JAX_COMPILATION_CACHE_DIR", None)
         env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
         flags = xla_flags if xla_flags is not None else cpu_xla_flags(devices or 1)
-        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {flags}".strip()
+        # the plan's device count, not one inherited from the caller's environment
+        env.pop("JAX_NUM_CPU_DEVICES", None)
+        inherited = _DEVICE_COUNT.sub("", env.get("XLA_FLAGS", ""))
+        env["XLA_FLAGS"] = f"{inherited} {flags}".strip()
         if x64:
             env["JAX_ENABLE_X64"] = "1"
     if task == "references":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -12,20 +13,59 @@ import numpy as np
 
 from jaxsmc.cpu import use_cpu_cores
 
+#: The output folder ``parse_args`` created (None: it existed), removed by ``command`` if a refused
+#: input leaves it empty.
+_CREATED: list[Path] = []
 
-def parse_args(description: str, default_out: str, extra=None) -> argparse.Namespace:
+
+def parse_args(
+    description: str, default_out: str, extra=None, smoke_sets: tuple = ()
+) -> argparse.Namespace:
+    """The study's arguments. ``smoke_sets``: the options ``--smoke`` sets itself (sizes), which
+    are refused beside it rather than silently replaced."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument(
         "--smoke", action="store_true", help="tiny sizes, runs in seconds (used by tests)"
     )
-    p.add_argument("--out", default=default_out, help=f"output folder (default {default_out})")
+    p.add_argument(
+        "--out",
+        default=None,
+        help=f"output folder (default {default_out}; {default_out}-smoke with --smoke, so that "
+        "a quick check never replaces a full-size result)",
+    )
     if extra is not None:
         extra(p)
     args = p.parse_args()
+    given = [d for d in smoke_sets if getattr(args, d) != p.get_default(d)]
+    if args.smoke and given:
+        flag = "--" + given[0].replace("_", "-")
+        p.error(f"--smoke sets {flag} itself; give one or the other")
     use_cpu_cores()  # every core for the batches; results do not depend on the device count
-    args.out = Path(args.out)
-    args.out.mkdir(parents=True, exist_ok=True)
+    args.out = out_folder(args.out, default_out, args.smoke)
     return args
+
+
+def out_folder(out, default_out: str, smoke: bool) -> Path:
+    """``--out`` (default: ``default_out``, or ``default_out-smoke`` with ``--smoke``), created."""
+    out = Path(out if out is not None else default_out + ("-smoke" if smoke else ""))
+    if not out.exists():
+        _CREATED.append(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def command(main) -> None:
+    """``main()`` as a command: a refused input (ValueError) is one line on stderr and exit code
+    2, not a traceback; an output folder made for the run and still empty is removed."""
+    try:
+        code = main()
+    except ValueError as err:
+        print(f"{Path(sys.argv[0]).name}: error: {err}", file=sys.stderr)
+        for out in _CREATED:
+            if out.is_dir() and not any(out.iterdir()):
+                out.rmdir()
+        sys.exit(2)
+    sys.exit(code or 0)
 
 
 def jsonable(obj):

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 # The repository root first: its benchmarks/ package, not this script of the same name.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _common import md_table, parse_args, write_json  # noqa: E402
+from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 from benchmarks import harness  # noqa: E402
 from jaxsmc.cli import _nonnegative  # noqa: E402  (the command line's check and message)
@@ -491,4 +491,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    command(main)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import md_table, parse_args, period_axes, period_run, ratio, write_json  # noqa: E402
+from _common import command, md_table, parse_args, period_axes, period_run, ratio, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.controllers.flexarm import ESTIMATED  # noqa: E402
@@ -508,4 +508,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from _common import md_table, parse_args, write_json  # noqa: E402
+from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.metrics import command_lag  # noqa: E402
@@ -595,4 +595,4 @@ def notes(results: dict, variants: dict, band: dict) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

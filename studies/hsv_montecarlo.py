@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import md_table, parse_args, write_json  # noqa: E402
+from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.metrics import DEFAULT_METRICS, PeakError  # noqa: E402
@@ -58,7 +58,7 @@ def drivers(mc, inputs, value) -> list[dict]:
 
 
 def main():
-    args = parse_args(__doc__.splitlines()[0], "out/hsv_montecarlo", extra)
+    args = parse_args(__doc__.splitlines()[0], "out/hsv_montecarlo", extra, smoke_sets=("samples",))
     n = 16 if args.smoke else args.samples
     sc = js.scenarios.get(args.scenario)
     if args.smoke:
@@ -196,4 +196,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

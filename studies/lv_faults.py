@@ -25,7 +25,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import md_table, parse_args, period_axes, period_run, ratio, write_json  # noqa: E402
+from _common import command, md_table, parse_args, period_axes, period_run, ratio, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.metrics import Chattering, ControlEffort, IntegralErrors, PeakError  # noqa: E402
@@ -588,4 +588,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

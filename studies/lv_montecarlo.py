@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import md_table, parse_args, write_json  # noqa: E402
+from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.reporting.report import envelopes, input_table, write_report  # noqa: E402
@@ -157,7 +157,7 @@ def envelope_figure(results, runs, sampler, args, n) -> str:
 
 
 def main():
-    args = parse_args(__doc__.splitlines()[0], "out/lv_montecarlo", extra)
+    args = parse_args(__doc__.splitlines()[0], "out/lv_montecarlo", extra, smoke_sets=("samples",))
     n = 16 if args.smoke else args.samples
     sc = js.scenarios.get(args.scenario)
     if args.smoke:
@@ -340,4 +340,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

@@ -657,10 +657,18 @@ def _summary(p: Problem, sol: dict) -> dict:
     }
 
 
+#: The fewest mesh points accepted (--smoke solves on 41; on 2 the paper problem is infeasible).
+MIN_NODES = 11
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="small meshes, runs in seconds")
-    ap.add_argument("--out", default="out/rlv_trajectory", help="output folder")
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="output folder (default out/rlv_trajectory; out/rlv_trajectory-smoke with --smoke)",
+    )
     ap.add_argument("--benchmark", choices=("betts", "betts-heating"), default=None)
     ap.add_argument("--nodes", type=int, default=None, help="mesh points (default by problem)")
     ap.add_argument("--write-package-data", action="store_true", help=f"write {PACKAGE_DATA}")
@@ -673,9 +681,21 @@ def main(argv=None) -> None:
     )
     ap.add_argument("--verbose", action="store_true", help="IPOPT iteration log")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    from _common import write_json
+    # every option checked before the first solve
+    if args.write_package_data and (args.smoke or args.benchmark):
+        raise ValueError(
+            "--write-package-data writes the shipped nominal: it takes the full paper solve, "
+            "not --smoke or --benchmark"
+        )
+    if args.benchmark is not None and args.margin:
+        raise ValueError("--margin applies to the paper problem, not to --benchmark")
+    if not 0.0 <= args.margin < 0.5:
+        raise ValueError(f"--margin must be in [0, 0.5), got {args.margin}")
+    if args.nodes is not None and args.nodes < MIN_NODES:
+        raise ValueError(f"--nodes must be at least {MIN_NODES}, got {args.nodes}")
+    from _common import out_folder, write_json
+
+    out = out_folder(args.out, "out/rlv_trajectory", args.smoke)
 
     res: dict = {
         "smoke": args.smoke,
@@ -726,8 +746,6 @@ def main(argv=None) -> None:
             }
         )
     else:
-        if not 0.0 <= args.margin < 0.5:
-            ap.error(f"--margin must be in [0, 0.5), got {args.margin}")
         k = 1.0 - args.margin
         p = replace(PAPER, qdot_max=k * PAPER.qdot_max, qbar_max=k * PAPER.qbar_max,
                     n_max=k * PAPER.n_max)  # fmt: skip
@@ -761,4 +779,6 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _common import command
+
+    command(main)

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import md_table, parse_args, write_json  # noqa: E402
+from _common import command, md_table, parse_args, write_json  # noqa: E402
 from tune_lv import common_results, figures, gains_and_figures, validation_rows  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
@@ -46,7 +46,12 @@ def extra(p):
 
 
 def main():
-    args = parse_args(__doc__.splitlines()[0], "out/tune_flexarm", extra)
+    args = parse_args(
+        __doc__.splitlines()[0],
+        "out/tune_flexarm",
+        extra,
+        smoke_sets=("samples", "val_samples", "steps", "t_final"),
+    )
     if args.smoke:  # explicit Euler in the smoke run: it halves the compile time
         args.samples, args.val_samples, args.steps, args.t_final = 4, 8, 2, 0.5
     name = "flexarm-regulation"
@@ -162,7 +167,9 @@ def main():
         + f"; whole study {wall:.0f} s (2-core CPU, shared).",
         "",
         "Re-check: `jaxsmc montecarlo flexarm-regulation --gains "
-        f"{out / 'gains.json'} --controllers asosmc,mpc --samples 1024 --seed 7`",
+        f"{out / 'gains.json'} --controllers asosmc,mpc --samples 1024 --seed 7"
+        + "".join(f" --set {x}" for x in js.scenarios.settings(res.scenario))
+        + "`",
         "",
     ]
     (out / "report.md").write_text("\n".join(lines))
@@ -170,4 +177,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

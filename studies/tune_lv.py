@@ -15,7 +15,6 @@ DIR/report.md and figures.
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 import time
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import md_table, parse_args, write_json  # noqa: E402
+from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.metrics import Chattering, IntegralErrors, PeakError  # noqa: E402
@@ -232,7 +231,12 @@ def common_results(res) -> dict:
 
 
 def main():
-    args = parse_args(__doc__.splitlines()[0], "out/tune_lv", extra)
+    args = parse_args(
+        __doc__.splitlines()[0],
+        "out/tune_lv",
+        extra,
+        smoke_sets=("samples", "val_samples", "steps", "t_final"),
+    )
     if args.memory_probe:
         print(json.dumps(memory_probe(args.t_final, args.samples, args.flat)))
         return
@@ -373,11 +377,11 @@ def report(out, res, data, figs, args):
         "Re-check on samples of your own (a seed the tuner never used):",
         "",
         f"    jaxsmc montecarlo lv-multi-fault --gains {out / 'gains.json'} --samples 1024 --seed 7"
-        + ("" if math.isclose(args.t_final, 60.0) else f" --set t_final={args.t_final:g}"),
+        + "".join(f" --set {x}" for x in js.scenarios.settings(res.scenario)),
         "",
     ]
     (out / "report.md").write_text("\n".join(lines))
 
 
 if __name__ == "__main__":
-    main()
+    command(main)

@@ -287,6 +287,22 @@ def test_jaxsmc_children_compile_cold_whatever_cache_the_caller_has(monkeypatch,
     assert harness._child_env("references", 1)["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path)
 
 
+def test_jaxsmc_children_run_on_the_plans_devices_whatever_the_caller_set(monkeypatch):
+    """--devices 1 is one device even when the caller's environment asks for more."""
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2 --xla_cpu_foo=1")
+    monkeypatch.setenv("JAX_NUM_CPU_DEVICES", "2")
+    env = harness._child_env("jaxsmc", 1)
+    assert "JAX_NUM_CPU_DEVICES" not in env
+    assert env["XLA_FLAGS"].split() == [
+        "--xla_cpu_foo=1",
+        "--xla_force_host_platform_device_count=1",
+    ]
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"  # the foo flag is made up
+    code = "import jax; print(len(jax.devices()))"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.split() == ["1"], r.stderr
+
+
 def _gpu_study(out, *extra):
     return _study("gpu_throughput.py", out, *extra, timeout=600)
 

@@ -156,6 +156,33 @@ def _study(script: str, out: Path, *extra):
     return r
 
 
+@pytest.mark.parametrize(
+    "script, args, match",
+    [
+        ("hsv_montecarlo.py", ["--samples", "0"], "n (number of samples) must be a positive"),
+        ("lv_montecarlo.py", ["--scenario", "nope"], "nope"),
+        ("tune_flexarm.py", ["--smoke", "--samples", "3"], "--smoke sets --samples itself"),
+        ("rlv_trajectory.py", ["--smoke", "--write-package-data"], "takes the full paper solve"),
+        ("rlv_trajectory.py", ["--benchmark", "betts", "--margin", "0.05"], "--margin applies"),
+    ],
+)
+def test_study_refuses_bad_input_before_any_work(tmp_path, script, args, match):
+    """One error line, exit code 2, and no output folder left behind (nor the shipped nominal
+    rewritten from a smoke solve)."""
+    out = tmp_path / "out"
+    nominal = (ROOT / "jaxsmc" / "plants" / "data" / "rlv_nominal.json").read_bytes()
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "studies" / script), "--out", str(out), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert match in r.stderr.strip().splitlines()[-1], r.stderr[-3000:]
+    assert not out.exists()
+    assert (ROOT / "jaxsmc" / "plants" / "data" / "rlv_nominal.json").read_bytes() == nominal
+
+
 def test_flexarm_study_smoke(tmp_path):
     _study("flexarm.py", tmp_path)
     res = json.loads((tmp_path / "results.json").read_text())

@@ -239,7 +239,10 @@ def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
     for key in ("val_objective_paper", "val_objective_tuned", "val_objective_baseline",
                 "improvement_pct", "rollouts_used", "objective", "gains_tuned"):  # fmt: skip
         assert key in res, key
-    assert json.loads((out / "gains.json").read_text())["controller"] == "smc"
+    gains = json.loads((out / "gains.json").read_text())
+    assert gains["controller"] == "smc"
+    # the file's re-check command repeats the settings the tuning ran with
+    assert "--set t_final=0.05 --set integrator=euler --samples N" in gains["info"]["recheck"]
     # The validation samples are Monte-Carlo samples 0..5 of the seed: the command line, reading
     # the file, reproduces the tuned gains' validation (mean IAE = Σ of the printed axis means).
     r = _cli("montecarlo", "flexarm-tracking", "--gains", str(out / "gains.json"), *short,
@@ -262,6 +265,8 @@ def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
         (["tune", "flexarm-tracking", "--objective", "cvar95:nosuch"], "unknown metric 'nosuch'"),
         (["tune", "flexarm-tracking", "--bound", "k11=1,2"], "strictly inside"),
         (["tune", "flexarm-tracking", "--lr", "inf"], "learning_rate must be a finite number"),
+        (["tune", "flexarm-tracking", "--objective", "mean:peak[7]"],
+         "metric 'peak' has 4 components (0..3), got component 7"),
         (["tune", "flexarm-tracking", "--controller", "mpc", "--eps", "0.1,0.01"],
          "mpc has no switching terms"),
     ):  # fmt: skip

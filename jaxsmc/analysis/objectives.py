@@ -58,8 +58,15 @@ class Objective:
             raise ValueError(
                 f"unknown metric {self.key!r} in objective; metrics are {sorted(metrics)}"
             )
-        v = jnp.asarray(metrics[self.key])
-        return v.reshape(-1)[self.component] if self.component is not None else jnp.sum(v)
+        v = jnp.asarray(metrics[self.key]).reshape(-1)
+        if self.component is None:
+            return jnp.sum(v)
+        if not 0 <= self.component < v.size:  # shapes are static: refused while tracing
+            raise ValueError(
+                f"objective {self.name}: metric {self.key!r} has {v.size} components "
+                f"(0..{v.size - 1}), got component {self.component}"
+            )
+        return v[self.component]
 
     @property
     def name(self) -> str:

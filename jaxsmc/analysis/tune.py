@@ -67,6 +67,7 @@ import dataclasses
 import json
 import math
 import re
+import shlex
 import sys
 import time
 from functools import partial
@@ -721,6 +722,14 @@ class TuneResult:
             ),
         }
 
+    def _settings(self) -> list[str]:
+        """The scenario's settings beyond the registered one (none for a scenario of its own)."""
+        from jaxsmc import scenarios
+
+        if self.scenario.name not in scenarios.names():
+            return []
+        return scenarios.settings(self.scenario)
+
     def save(self, out) -> dict:
         """Write ``out/results.json`` and ``out/gains.json`` (the tuned gains); returns paths."""
         from jaxsmc.analysis.gains_io import save_gains
@@ -738,7 +747,8 @@ class TuneResult:
             "val_objective_paper": data["val_objective_paper"],
             "val_objective_tuned": data["val_objective_tuned"],
             "recheck": f"jaxsmc montecarlo {self.scenario.name} --gains {out / 'gains.json'} "
-            "--samples N --seed S (S != the tuning seed for samples it never saw)",
+            + "".join(f"--set {shlex.quote(x)} " for x in self._settings())
+            + "--samples N --seed S (S != the tuning seed for samples it never saw)",
         }
         gains = save_gains(out / "gains.json", self.gains_tuned, self.scenario, info=info)
         return {"results": results, "gains": gains}
@@ -924,7 +934,8 @@ def _check_terms(sc, sampler, obj, metrics) -> None:
                     f"objective {obj.spec!r}: unknown metric {t.key!r}; metrics are "
                     f"{', '.join(sorted(keys))}"
                 )
-        return
+        if all(t.component is None for t, _ in obj.terms):
+            return  # a component's range needs the metric's shape: traced below
     core = sc.core()
 
     def one():

@@ -26,6 +26,7 @@ __all__ = [
     "override",
     "settable",
     "check",
+    "settings",
     "describe",
     "Entry",
     "SCALAR_SETTINGS",
@@ -356,6 +357,49 @@ def override(sc: Scenario, key: str, value) -> Scenario:
     ):
         return _set(sc, f"params.{key}", value, full=key)
     raise _unknown(sc, key, "not a scenario setting nor a plant parameter")
+
+
+def settings(sc: Scenario) -> list[str]:
+    """The ``--set`` items (``KEY=VALUE``) that turn the registered scenario ``sc.name``, with
+    ``sc``'s controller, into ``sc`` but for its gains: what a command must repeat to run ``sc``
+    again (beside ``--gains FILE``). Static settings inside the parameters (``fast_math``) are
+    not listed."""
+    import jax
+
+    nominal = get(sc.name, controller=sc.controller.name)
+    out = [
+        f"{key}={v if isinstance(v, str) else 'null' if v is None else _text(v)}"
+        for key in ("t_final", "dt", "control_dt", "integrator")
+        if (v := getattr(sc, key)) != getattr(nominal, key)
+    ]
+    for head in ("params", "model", "ref_params", "x0", "sensor_noise"):
+        a, b = getattr(sc, head), getattr(nominal, head)
+        if a is None:
+            continue
+        if b is None or jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b):
+            leaves = [(head, a)] if b is None and not jax.tree_util.tree_leaves(a)[1:] else []
+        else:
+            pairs = zip(jax.tree_util.tree_flatten_with_path(a)[0], jax.tree_util.tree_leaves(b))
+            leaves = [
+                (head + jax.tree_util.keystr(k), x)
+                for (k, x), y in pairs
+                if not np.array_equal(np.asarray(x), np.asarray(y).astype(np.asarray(x).dtype))
+            ]
+        out += [f"{k}={_text(x)}" for k, x in leaves]
+    return out
+
+
+def _text(x) -> str:
+    """A number or array as --set text, each float in the shortest form that reads back to the
+    same value of its dtype (0.1 for float32's 0.1, not 0.10000000149011612)."""
+    a = np.asarray(x)
+    if a.dtype.kind == "f":
+        one = lambda v: np.format_float_positional(v, unique=True, trim="-")  # noqa: E731
+    else:
+        one = lambda v: str(v.item()).lower()  # noqa: E731 - ints, and bools as true/false
+    if a.ndim == 0:
+        return one(a[()])
+    return "[" + ", ".join(_text(v) for v in a) + "]"
 
 
 def check(sc: Scenario) -> list[str]:
