@@ -90,6 +90,11 @@ def test_a_setting_the_dispersion_replaces_is_refused_not_ignored():
     lv = js.scenarios.get("lv-multi-fault", **{"params.faults.onset[1]": 12.0})  # refused: no run
     with pytest.raises(ValueError, match=re.escape("params.faults.onset[1] = 12 (nominal 40)")):
         js.monte_carlo(lv, n=2, seed=0, progress=False)
+    # a scenario built in float32 and cast to float64 has set nothing
+    from jaxsmc.analysis.montecarlo import prepare
+
+    with jax.enable_x64(True):
+        assert prepare(_arm().astype(jax.numpy.float64), samp) == []
     # a setting that reaches the samples (a scaled, an added, an undispersed one) runs
     for key, value in (("params.Ks1", 1.2), ("x0[0]", 0.01), ("gains.k11", 120.0)):
         js.monte_carlo(_arm(**{key: value}), n=2, seed=0, progress=False)

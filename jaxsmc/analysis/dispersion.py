@@ -692,16 +692,20 @@ def lost_settings(sc, nominal, sampler) -> list[str]:
         if tree != jax.tree_util.tree_structure(b):
             continue
         for j, ((key, x), y) in enumerate(zip(leaves, jax.tree_util.tree_leaves(b))):
-            x = np.asarray(x)
-            y = np.asarray(y).astype(x.dtype)
-            if x.shape == y.shape and np.array_equal(x, y, equal_nan=True):
+            x, y = np.asarray(x), np.asarray(y)
+            # floats compared in float32: a scenario built in float32 and cast to float64 (or the
+            # other way) has set nothing
+            coarse = np.float32 if x.dtype.kind == y.dtype.kind == "f" else x.dtype
+            xs, ys = x.astype(coarse), y.astype(coarse)
+            if x.shape == y.shape and np.array_equal(xs, ys, equal_nan=True):
                 continue
+            y = y.astype(x.dtype)
             name = head + jax.tree_util.keystr(key)
             # element by element where the leaf is small and only its values differ
             if x.shape == y.shape and 0 < x.size <= 64:
-                eq = x == y
-                if np.issubdtype(x.dtype, np.inexact):
-                    eq |= np.isnan(x) & np.isnan(y)
+                eq = xs == ys
+                if xs.dtype.kind == "f":
+                    eq |= np.isnan(xs) & np.isnan(ys)
                 items = [(np.unravel_index(k, x.shape), k) for k in np.flatnonzero(~eq)]
             else:
                 items = [(None, None)]
