@@ -265,6 +265,8 @@ def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
         (["tune", "flexarm-tracking", "--objective", "cvar95:nosuch"], "unknown metric 'nosuch'"),
         (["tune", "flexarm-tracking", "--bound", "k11=1,2"], "strictly inside"),
         (["tune", "flexarm-tracking", "--lr", "inf"], "learning_rate must be a finite number"),
+        (["tune", "flexarm-tracking", "--controller", "smc", "--eps", "inf,0.01", "--steps", "1"],
+         "eps (surrogate width) must be finite"),
         (["tune", "flexarm-tracking", "--objective", "mean:peak[7]"],
          "metric 'peak' has 4 components (0..3), got component 7"),
         (["tune", "flexarm-tracking", "--controller", "mpc", "--eps", "0.1,0.01"],

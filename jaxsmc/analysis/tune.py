@@ -863,8 +863,11 @@ def tune(
         )
     eps0 = _eps_default(sc.gains)
     schedule = _schedule((eps0, eps0 / 100) if eps is None else eps, steps)
-    if not np.all(np.isfinite(schedule) & (schedule > 0)):
-        raise ValueError(f"eps (surrogate width) must be > 0, got {eps!r}")
+    given = np.asarray(eps if eps is not None else (), dtype=float)  # both ends, used or not
+    if not np.all(np.isfinite(schedule) & (schedule > 0)) or not np.all(
+        np.isfinite(given) & (given > 0)
+    ):
+        raise ValueError(f"eps (surrogate width) must be finite and > 0, got {eps!r}")
     eval_every = max(1, steps // 10) if eval_every is None else _check_int("eval_every", eval_every)
     val_history = min(n_val, 256) if val_history is None else val_history
     val_history = _check_int("val_history", val_history, 0)
