@@ -661,6 +661,8 @@ def _benchmarks():
 
 
 def cmd_bench(args) -> int:
+    if args.devices is None and args.cpu_devices is not None:
+        args.devices = args.cpu_devices  # `jaxsmc --cpu-devices N bench`: the plan's count too
     return _benchmarks().run(args)
 
 
@@ -689,8 +691,8 @@ def _bench_arguments(sp) -> None:
         type=_positive,
         default=None,
         metavar="N",
-        help="host devices of the jaxsmc runs on CPU, an integer (default: one per core; "
-        "overrides --cpu-devices for the benchmark)",
+        help="host devices of the jaxsmc runs on CPU, an integer (default: --cpu-devices if "
+        "given, else one per core)",
     )
     sp.add_argument(
         "--rounds",

@@ -403,6 +403,22 @@ def test_help_of_every_subcommand(cmd):
         assert "default" in out or cmd == ["list"]
 
 
+def test_cpu_devices_before_bench_sets_its_plan(monkeypatch):
+    from jaxsmc import cli
+
+    seen = []
+    monkeypatch.setattr(
+        cli, "_benchmarks", lambda: type("B", (), {"run": lambda a: seen.append(a.devices) or 0})
+    )
+    for argv, want in (
+        (["--cpu-devices", "1", "bench"], 1),
+        (["--cpu-devices", "1", "bench", "--devices", "2"], 2),
+        (["bench"], None),
+    ):
+        cli.cmd_bench(cli.build_parser().parse_args(argv))
+        assert seen[-1] == want, argv
+
+
 def test_bench_bad_option_is_one_line():
     r = _run("bench", "--loops", "nope")
     assert r.returncode == 2 and "unknown loop" in r.stderr
