@@ -831,9 +831,9 @@ def tune(
     sc = registry.get(scenario) if isinstance(scenario, str) else scenario
     if not isinstance(sc, Scenario):
         raise ValueError(f"scenario must be a Scenario or a name, got {type(scenario).__name__}")
-    n_train = _check_int("n_train", n_train, 2)
-    n_val = _check_int("n_val", n_val, 2)
-    steps = _check_int("steps", steps, 1)
+    n_train = _check_int("n_train (--samples)", n_train, 2)
+    n_val = _check_int("n_val (--val-samples)", n_val, 2)
+    steps = _check_int("steps (--steps)", steps, 1)
     seed = check_seed(seed)
     check_run_size(n_val + n_train * (steps if fresh else 1))
     obj = tune_objective(objective)
