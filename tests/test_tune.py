@@ -157,6 +157,9 @@ def test_objective_specs_and_gain_space_refusals():
     o = T.tune_objective("cvar90:iae+0.5*tv_rate")
     assert (o.risk, o.level, o.names) == ("cvar", 0.9, ("iae", "tv_rate"))
     assert T.tune_objective("mean:peak[1]").spec == "mean:peak[1]"
+    # a weight in exponent form keeps its sign's + (a term ending in e does not)
+    o = T.tune_objective("mean:iae+1e+3*tv_rate+itae")
+    assert [(t.key, w) for t, w in o.terms] == [("iae", 1.0), ("tv_rate", 1000.0), ("itae", 1.0)]
     for bad, match in (
         ("cvar95:", "cannot read"),
         ("max:iae", "risk"),

@@ -218,7 +218,7 @@ def tune_objective(spec="cvar95:iae", **penalty) -> TuneObjective:
     risk = "mean" if m.group(1) == "mean" else "cvar"
     level = float(m.group(2)) / 100 if m.group(2) else 0.95
     terms = []
-    for part in body.split("+"):
+    for part in re.split(r"(?<![0-9.][eE])\+", body):  # the terms; 1e+3's + is a number's
         t = _TERM.match(part)
         if not t:
             raise ValueError(
