@@ -62,3 +62,26 @@ def test_spearman_matches_scipy():
     y = x**3 + rng.normal(size=300) * 0.5
     y[:10] = y[0]  # ties
     assert stats.spearman(x, y) == pytest.approx(sps.spearmanr(x, y).statistic, abs=1e-12)
+
+
+def test_paired_proportion_interval_covers_and_never_collapses():
+    """Newcombe's paired interval: about 95 % coverage on correlated success pairs, and a
+    non-degenerate interval around 0 when every pair agrees (the normal interval's [0, 0])."""
+    rng = np.random.default_rng(0)
+    true = 0.9 - (0.85 * 0.95 + 0.15 * 0.05)
+    covered, trials = 0, 400
+    for _ in range(trials):
+        u = rng.random(200)
+        a, b = u < 0.9, (u < 0.85) ^ (rng.random(200) < 0.05)
+        d = stats.paired_proportion_difference(a, b)
+        covered += d["ci"][0] <= true <= d["ci"][1]
+        assert d["mean"] == pytest.approx(a.mean() - b.mean())
+    assert 0.92 <= covered / trials <= 0.98
+    same = stats.paired_proportion_difference(np.ones(4096, bool), np.ones(4096, bool))
+    lo, hi = same["ci"]
+    assert lo < 0 < hi and hi - lo < 0.002
+    assert stats.paired_difference(np.ones(4096), np.ones(4096))["ci"] == [0.0, 0.0]
+    # a − b and b − a mirror each other
+    a, b = rng.random(300) < 0.7, rng.random(300) < 0.6
+    ab, ba = stats.paired_proportion_difference(a, b), stats.paired_proportion_difference(b, a)
+    np.testing.assert_allclose(ab["ci"], [-ba["ci"][1], -ba["ci"][0]], atol=1e-12)

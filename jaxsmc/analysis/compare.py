@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 from jaxsmc.analysis.montecarlo import _differences, check_run_size, monte_carlo, prepare, study
-from jaxsmc.reporting.stats import paired_difference
+from jaxsmc.reporting.stats import paired_difference, paired_proportion_difference
 from jaxsmc.sim.keys import check_seed
 
 __all__ = ["compare", "Comparison"]
@@ -34,10 +34,11 @@ class Comparison:
         return out
 
     def paired_success(self, level: float = 0.95) -> dict:
-        """Difference of success rates (c − baseline), paired per sample."""
-        base = self.results[self.baseline].success.astype(float)
+        """Difference of success rates (c − baseline), paired per sample, with Newcombe's
+        interval (``stats.paired_proportion_difference``)."""
+        base = self.results[self.baseline].success
         return {
-            name: paired_difference(mc.success.astype(float), base, level)
+            name: paired_proportion_difference(mc.success, base, level)
             for name, mc in self.results.items()
             if name != self.baseline
         }

@@ -14,6 +14,7 @@ __all__ = [
     "bootstrap_percentile",
     "cvar",
     "paired_difference",
+    "paired_proportion_difference",
     "samples_for_proportion",
     "samples_for_mean",
     "normal_quantile",
@@ -187,6 +188,42 @@ def paired_difference(a, b, level: float = 0.95) -> dict:
         "share_a_better": frac,
         # se = 0: every difference is the same; z is 0 for none, ±inf (certain) otherwise
         "z": mean / se if se > 0 else (math.copysign(math.inf, mean) if mean else 0.0),
+    }
+
+
+def paired_proportion_difference(a, b, level: float = 0.95) -> dict:
+    """Difference of two success rates on the same samples, mean(a) − mean(b), with Newcombe's
+    hybrid score interval for paired proportions (Newcombe 1998, Stat. Med. 17:2635, method 10):
+    the two Wilson intervals combined through the pairs' correlation φ. Unlike the normal
+    interval of ``paired_difference`` it does not collapse to [0, 0] when every pair agrees
+    (both controllers succeed on every sample), and it stays inside [−1, 1]."""
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    n = a.size
+    if n == 0:
+        return {"n": 0}
+    both, a_only, b_only = int(np.sum(a & b)), int(np.sum(a & ~b)), int(np.sum(~a & b))
+    neither = n - both - a_only - b_only
+    p1, p2 = (both + a_only) / n, (both + b_only) / n
+    (l1, u1), (l2, u2) = (
+        wilson_interval(both + a_only, n, level),
+        wilson_interval(both + b_only, n, level),
+    )
+    margins = (both + a_only) * (b_only + neither) * (both + b_only) * (a_only + neither)
+    phi = (both * neither - a_only * b_only) / math.sqrt(margins) if margins else 0.0
+    theta = p1 - p2
+    lower = theta - math.sqrt(
+        max((p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2, 0.0)
+    )
+    upper = theta + math.sqrt(
+        max((u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2, 0.0)
+    )
+    return {
+        "n": n,
+        "mean": theta,
+        "ci": [max(lower, -1.0), min(upper, 1.0)],
+        "only_a": a_only,
+        "only_b": b_only,
+        "share_a_better": a_only / n,
     }
 
 
