@@ -158,3 +158,43 @@ def test_validate_errors_name_the_field():
     with pytest.raises(ValueError, match="dispersion entry params.b"):
         bad = byo.DISPERSION.replace_entry("params.b", low=-0.5)
         bad.validate(byo.nominal())
+
+
+def test_registry_names_and_clashes():
+    """get(name) runs under the registered name (its dispersion, its title), whatever the
+    factory calls its scenario; a name held by another factory is refused in either order."""
+    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+
+    narrow = Dispersion((Uncertain("params.b", "uniform", 0.99, 1.01, mode="scale"),))
+    js.scenarios.register("byo-v2", byo.nominal, narrow, "a variant")
+    try:
+        assert js.scenarios.get("byo-v2").name == "byo-v2"
+        mc = js.monte_carlo("byo-v2", n=4, seed=0, progress=False)
+        assert set(mc.inputs) == {"params.b"}  # its own dispersion, not byo-double-integrator's
+        js.scenarios.register("byo-v2", byo.nominal, narrow, "again")  # a cell run twice
+        with pytest.raises(ValueError, match="'flexarm-regulation' is already registered"):
+            js.scenarios.register("flexarm-regulation", byo.nominal, narrow, "mine")
+        with pytest.raises(ValueError, match="'byo-v2' is already registered"):
+            js.scenarios.register("byo-v2", lambda: byo.nominal(), narrow, "another factory")
+    finally:
+        js.scenarios._REGISTRY.pop("byo-v2", None)
+
+
+def test_dispersion_entries_that_cannot_work_are_refused():
+    """A continuous 'set' law into an integer field would truncate every draw; a virtual entry
+    the finish hook ignores would fill mc.inputs with values that change nothing."""
+    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+
+    sc = byo.nominal().replace(x0=jnp.asarray([1.0, 0.0]))
+    whole = sc.replace(gains=sc.gains.replace(lam=5))
+    with pytest.raises(ValueError, match="an integer field"):
+        Dispersion((Uncertain("gains.lam", "uniform", 4.5, 5.5),)).validate(whole)
+    ignored = Dispersion(
+        (Uncertain("dist.scale", "uniform", 0.5, 1.5),),
+        finish=lambda s, v: s,
+        virtual=("dist.scale",),
+    )
+    with pytest.raises(ValueError, match="dist.scale .* never changes the scenario"):
+        ignored.validate(sc)
+    with pytest.raises(ValueError, match="x0 must be floating point"):
+        sc.replace(x0=jnp.asarray([1, 0])).validate()

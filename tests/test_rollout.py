@@ -115,3 +115,14 @@ def test_compensated_add_recovers_increments_below_half_an_ulp_on_any_tree():
     y = jnp.linspace(-1.0, 1.0, 5, dtype=jnp.float32)
     step = rk4(f, 0.1, y, 0.3, 2.0, 0.01)
     np.testing.assert_array_equal(step, y + rk4_increment(f, 0.1, y, 0.3, 2.0, 0.01))
+
+
+def test_dynamics_of_the_wrong_shape_is_refused_not_broadcast():
+    """ẋ of shape (1,) for a (2,) state would broadcast into both components and run."""
+    import dataclasses
+
+    sc = toy.scenario(t_final=0.1)
+    for bad in (lambda t, x, u, p: u / p.m, lambda t, x, u, p: jnp.sum(x)):
+        plant = dataclasses.replace(sc.plant, dynamics=bad)
+        with pytest.raises(ValueError, match=r"dynamics returned ẋ of shape \((1,)?\) for a state"):
+            js.simulate(sc.replace(plant=plant))

@@ -167,6 +167,12 @@ def test_objective_specs_and_gain_space_refusals():
     ):
         with pytest.raises(ValueError, match=match):
             T.tune_objective(bad)
+    # an integer gain cannot move under a gradient: refused unless frozen (it had been listed
+    # as tuned and come back unchanged)
+    toy_gains = _toy().gains.replace(c=2)
+    with pytest.raises(ValueError, match=r"ToyGains.c is an integer \(2\)"):
+        T.gain_space(toy_gains)
+    assert T.gain_space(toy_gains, frozen=("c",)).fields == ("k",)
     g = js.scenarios.get("lv-multi-fault").gains
     assert "centres" not in T.gain_space(g).fields  # the fuzzy rules are structure
     with pytest.raises(ValueError, match="did you mean 'lam'"):

@@ -530,6 +530,14 @@ class Dispersion:
         for e in self.entries:
             for p in (e.path, *e.tied):
                 self.resolve(sc, p)
+                if e.continuous and not e.virtual and e.mode == "set":
+                    leaf = np.asarray(paths.get(sc, paths.parse(p)))
+                    if leaf.dtype.kind in "iub":
+                        raise ValueError(
+                            f"dispersion entry {e.path} ({e.describe()}) draws continuous values "
+                            f"into {p}, an integer field ({_fmt(leaf)}), which would truncate "
+                            "them: make the field a float, or give the entry a 'choice' law"
+                        )
         missing = [v for v in self.virtual if "*" not in v and v not in self.names]
         if missing:
             raise ValueError(
@@ -579,6 +587,19 @@ class Dispersion:
             trials.append((i, value, k, out))
         for i, e in enumerate(self.entries):
             outs = [(v, out) for ii, v, k, out in trials if ii == i and k == 0]
+            if e.virtual and len(outs) >= 2:  # read by finish: it must change something
+                ends = [
+                    [(v, o) for ii, v, k, o in trials if ii == i and k == b]
+                    for b in range(len(bases))
+                ]
+                (v_lo, _), (v_hi, _) = outs[0], outs[-1]
+                if np.asarray(v_lo, dtype) != np.asarray(v_hi, dtype) and all(
+                    _same_tree(at[0][1], at[-1][1]) for at in ends
+                ):
+                    raise ValueError(
+                        f"dispersion entry {e.path} ({e.describe()}) never changes the scenario: "
+                        f"the finish hook gives the same scenario at {v_lo:g} and {v_hi:g}"
+                    )
             if not e.virtual and len(outs) >= 2:
                 (v_lo, lo), (v_hi, hi) = outs[0], outs[-1]
                 a, b = (np.asarray(paths.get(o, paths.parse(e.path))) for o in (lo, hi))
@@ -699,7 +720,7 @@ def lost_settings(sc, nominal, sampler) -> list[str]:
             xs, ys = x.astype(coarse), y.astype(coarse)
             if x.shape == y.shape and np.array_equal(xs, ys, equal_nan=True):
                 continue
-            y = y.astype(x.dtype)
+            shown, y = y, y.astype(x.dtype)  # the nominal as it is, for the message
             name = head + jax.tree_util.keystr(key)
             # element by element where the leaf is small and only its values differ
             if x.shape == y.shape and 0 < x.size <= 64:
@@ -719,7 +740,7 @@ def lost_settings(sc, nominal, sampler) -> list[str]:
                 value = x if idx is None else x[idx]
                 if same(draw(variant)) and not carried(head, value, j, idx or ()):
                     at = name + "".join(f"[{i}]" for i in idx) if idx is not None else name
-                    was = y if idx is None else y[idx]
+                    was = shown if idx is None or shown.shape != x.shape else shown[idx]
                     lost.append(f"{at} = {_fmt(value)} (nominal {_fmt(was)})")
     return lost
 
@@ -734,6 +755,13 @@ def _draw_keys(sampler, sc, keys):
 def _apply_rows(disp, sc, rows):
     """``disp.apply(sc, row)`` for every row of ``rows`` (n, d), as one batch."""
     return jax.vmap(lambda row: disp.apply(sc, row))(rows)
+
+
+def _same_tree(a, b) -> bool:
+    return all(
+        np.array_equal(np.asarray(u), np.asarray(w), equal_nan=True)
+        for u, w in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b))
+    )
 
 
 def _pairs(names, c) -> str:

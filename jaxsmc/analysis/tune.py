@@ -379,6 +379,12 @@ def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
     for f, arr in fields:
         if f not in bounded and (f in DEFAULT_FROZEN or np.any(arr <= 0)):
             held.setdefault(f, set()).update(range(arr.size))  # structure, or not log-able
+        integer = np.asarray(getattr(gains, f)).dtype.kind in "iu"
+        if integer and held.get(f, set()) != set(range(arr.size)):
+            raise ValueError(
+                f"{cls}.{f} is an integer ({arr.item():g}): a gradient cannot move it; give it as "
+                f"a float ({arr.item():g}.0) to tune it, or freeze it"
+            )
     bnd: dict[tuple, tuple] = {}
     for name, pair in (bounds or {}).items():
         f, i = parse(name, "bounds")

@@ -50,8 +50,23 @@ _REGISTRY: dict[str, Entry] = {}
 
 def register(name: str, factory: Callable[[], Scenario], sampler: Callable, description: str):
     """Register scenario ``name``: ``factory()`` builds its nominal Scenario, ``sampler`` draws its
-    Monte-Carlo samples, ``description`` is what ``jaxsmc list`` prints (docs/extending.md)."""
+    Monte-Carlo samples, ``description`` is what ``jaxsmc list`` prints (docs/extending.md).
+
+    A name already registered with another factory (a built-in one, say) is refused; the same
+    factory again (a notebook cell run twice) replaces the entry. ``get(name)`` returns the
+    factory's scenario under ``name``."""
+    _load()  # the built-ins first, so that a clash is found whatever the order
+    old = _REGISTRY.get(name)
+    if old is not None and _qualname(old.factory) != _qualname(factory):
+        raise ValueError(
+            f"scenario {name!r} is already registered (by {_qualname(old.factory)}); choose "
+            "another name"
+        )
     _REGISTRY[name] = Entry(factory, sampler, description)
+
+
+def _qualname(fn) -> str:
+    return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
 
 
 def _load() -> None:
@@ -89,6 +104,8 @@ def get(name: str, controller: str | None = None, **overrides) -> Scenario:
     """
     gains = overrides.pop("gains", None)
     sc = entry(name).factory()
+    if sc.name != name:  # the registered name picks the dispersion, the report's title, ...
+        sc = sc.replace(name=name)
     if controller is None and getattr(gains, "plant", None) == sc.plant.name:
         controller = gains.controller  # a gains file names its controller
     if controller is not None:

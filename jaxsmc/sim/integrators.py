@@ -11,6 +11,7 @@ argument, ``dynamics(t, x, u, p, f)`` (``Plant.forcing``).
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 __all__ = [
     "rk4",
@@ -27,9 +28,26 @@ _map = jax.tree_util.tree_map
 
 
 def _call(f, forcing, i):
-    if forcing is None:
-        return lambda t, x, u, p: f(t, x, u, p)
-    return lambda t, x, u, p: f(t, x, u, p, forcing[i])
+    def dynamics(t, x, u, p):
+        dx = f(t, x, u, p) if forcing is None else f(t, x, u, p, forcing[i])
+        _check_derivative(x, dx)
+        return dx
+
+    return dynamics
+
+
+def _check_derivative(x, dx) -> None:
+    """ẋ must have the state's structure and shapes (checked while tracing, so free at run time):
+    a (1,) ẋ for a (2,) state would broadcast into every component, silently."""
+    xs, dxs = jax.tree_util.tree_structure(x), jax.tree_util.tree_structure(dx)
+    if xs != dxs:
+        raise ValueError(f"the plant's dynamics returned ẋ of structure {dxs} for a state {xs}")
+    for a, b in zip(jax.tree_util.tree_leaves(x), jax.tree_util.tree_leaves(dx)):
+        if jnp.shape(a) != jnp.shape(b):
+            raise ValueError(
+                f"the plant's dynamics returned ẋ of shape {jnp.shape(b)} for a state of shape "
+                f"{jnp.shape(a)}: it must match the state, leaf for leaf"
+            )
 
 
 def euler_increment(f, t, x, u, p, dt, forcing=None):

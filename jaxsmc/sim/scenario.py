@@ -152,6 +152,13 @@ class Scenario:
             else:
                 check_finite(field, leaf)
         check_finite("x0", self.x0)
+        for leaf in jax.tree_util.tree_leaves(self.x0):
+            kind = jnp.result_type(leaf)
+            if not jnp.issubdtype(kind, jnp.inexact):
+                raise ValueError(
+                    f"x0 must be floating point (the integrated state), got {kind} "
+                    f"{np.asarray(leaf)}: write it with floats (1.0, not 1)"
+                )
         if self.sensor_noise is not None:
             check_nonnegative("sensor_noise", self.sensor_noise)
             y = jax.eval_shape(lambda: self.plant.output(self.x0, self.params))
