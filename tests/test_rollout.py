@@ -126,3 +126,17 @@ def test_dynamics_of_the_wrong_shape_is_refused_not_broadcast():
         plant = dataclasses.replace(sc.plant, dynamics=bad)
         with pytest.raises(ValueError, match=r"dynamics returned ẋ of shape \((1,)?\) for a state"):
             js.simulate(sc.replace(plant=plant))
+
+
+def test_error_and_input_must_be_named_vectors():
+    """A scalar error or input, or error_names of the wrong length, is refused while tracing
+    (they had been an IndexError deep in the rollout, or components left out of the plot)."""
+    import dataclasses
+
+    sc = toy.scenario(t_final=0.1)
+    for plant, match in (
+        (dataclasses.replace(sc.plant, error=lambda x, r, p: x[0] - r[0]), "must return a vector"),
+        (dataclasses.replace(sc.plant, error_names=("a", "b", "c")), "error_names has 3 names"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            js.simulate(sc.replace(plant=plant))

@@ -98,6 +98,26 @@ class Trajectory:
         return self.e
 
 
+def _check_outputs(plant, ctrl, e, u) -> None:
+    """The error and the input are vectors, and the error has one name per component (checked
+    while tracing: the metrics integrate e and u component by component)."""
+    if jnp.ndim(e) != 1:
+        raise ValueError(
+            f"plant {plant.name!r}: error(x, ref, p) must return a vector (n_e,), got shape "
+            f"{jnp.shape(e)}"
+        )
+    if jnp.ndim(u) != 1:
+        raise ValueError(
+            f"controller {ctrl.name!r}: its step must return an input vector (n_u,), got shape "
+            f"{jnp.shape(u)}"
+        )
+    if plant.error_names and len(plant.error_names) != jnp.shape(e)[0]:
+        raise ValueError(
+            f"plant {plant.name!r}: error_names has {len(plant.error_names)} names "
+            f"{plant.error_names} for an error of {jnp.shape(e)[0]} components"
+        )
+
+
 def _tree_where(cond, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(cond, a, b), new, old)
 
@@ -229,6 +249,7 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     u_probe, _ = ctrl.call_step(gains, model, cstate0, t0, y0, ref0, kc * dt, clock(k0))
     u_probe, _ = plant.actuate(t0, u_probe, astate0, p)
     e_probe = plant.error(x0, ref0, p)
+    _check_outputs(plant, ctrl, e_probe, u_probe)
     acc0 = acc_fns.init(e_probe.shape[-1], jnp.shape(u_probe)[-1], dtype)
 
     def integration_step(carry, cstates, log, held):
