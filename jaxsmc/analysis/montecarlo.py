@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import sys
+import types
 from functools import partial
 from pathlib import Path
 
@@ -279,9 +280,25 @@ def _first_draws(sc: Scenario, sampler, key):
     return jax.vmap(lambda i: sample(sc, sampler, key, i)[0])(jnp.arange(4))
 
 
+def _named_by_code(fn) -> bool:
+    """Whether a function's name says what it computes: a module-level ``def`` (no closure, not a
+    lambda). A closure, a lambda or a ``functools.partial`` of one name can draw otherwise."""
+    return (
+        isinstance(fn, types.FunctionType)
+        and fn.__closure__ is None
+        and "<lambda>" not in fn.__qualname__
+        and "<locals>" not in fn.__qualname__
+    )
+
+
 def _draw_digests(sc: Scenario, sampler, seed) -> dict:
-    """Digests of samples 0-3 as drawn: their gains apart (controllers compared on the same
-    samples differ in them and nowhere else)."""
+    """Digests of samples 0-3 as drawn, their gains apart (controllers compared on the same
+    samples differ in them and nowhere else), when the sampler's name does not determine its
+    draws: a sampler function or ``finish`` hook that is a closure, a lambda or a partial. (A
+    ``Dispersion``'s entries are recorded by value; drawing costs a compile.)"""
+    hooks = [sampler.finish] if hasattr(sampler, "entries") else [sampler]
+    if all(h is None or _named_by_code(h) for h in hooks):
+        return {}
     d = _first_draws(sc.core(), sampler, seed_key(seed))
     rest = {f: getattr(d, f) for f in ("params", "model", "ref_params", "x0", "sensor_noise")}
     return {
