@@ -95,14 +95,17 @@ def test_a_setting_the_dispersion_replaces_is_refused_not_ignored():
 
     with jax.enable_x64(True):
         assert prepare(_arm().astype(jax.numpy.float64), samp) == []
-    # a setting that reaches the samples (a scaled, an added, an undispersed one) runs
+    # a setting that reaches the samples (a scaled, an added, an undispersed one) passes
     for key, value in (("params.Ks1", 1.2), ("x0[0]", 0.01), ("gains.k11", 120.0)):
-        js.monte_carlo(_arm(**{key: value}), n=2, seed=0, progress=False)
-    # ... and so does the dispersed field once its entry holds the value
+        assert prepare(_arm(**{key: value}), samp) == []
+    # ... and so does the dispersed field once its entry holds the value, which the draws carry
+    from jaxsmc.sim.batch import draw
+
     held = samp.replace_entry("params.dist_amp[0]", dist="choice", choices=(0.5,))
     sc = _arm(**{"params.dist_amp[0]": 0.5})
-    res = js.monte_carlo(sc, n=2, seed=0, sampler=held, progress=False)
-    assert np.all(res.inputs["params.dist_amp[0]"] == np.float32(0.5))
+    assert prepare(sc, held) == []
+    for i in range(4):
+        assert float(draw(sc, held, seed_key(0), i).params.dist_amp[0]) == np.float32(0.5)
 
 
 def test_compare_refuses_scenarios_that_differ_beyond_controller_and_gains():
