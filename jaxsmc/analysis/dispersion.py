@@ -682,10 +682,7 @@ def lost_settings(sc, nominal, sampler) -> list[str]:
 
     def same(out) -> bool:
         """Whether the draws ``out`` equal the draws of ``sc`` itself, leaf for leaf."""
-        (p, tp), (q, tq) = jax.tree_util.tree_flatten(base()), jax.tree_util.tree_flatten(out)
-        return tp == tq and all(
-            np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True) for u, v in zip(p, q)
-        )
+        return _same_tree(base(), out)
 
     def carried(head, value, j=None, idx=()) -> bool:
         """Whether eight random draws all hold ``value`` at ``head`` (its leaf j, element idx)
@@ -758,9 +755,10 @@ def _apply_rows(disp, sc, rows):
 
 
 def _same_tree(a, b) -> bool:
-    return all(
-        np.array_equal(np.asarray(u), np.asarray(w), equal_nan=True)
-        for u, w in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b))
+    """Whether two pytrees have one structure and equal leaves (NaN equal to NaN)."""
+    (p, tp), (q, tq) = jax.tree_util.tree_flatten(a), jax.tree_util.tree_flatten(b)
+    return tp == tq and all(
+        np.array_equal(np.asarray(u), np.asarray(w), equal_nan=True) for u, w in zip(p, q)
     )
 
 

@@ -442,7 +442,9 @@ def prepare(sc: Scenario, sampler) -> list[str]:
     sc.validate()
     check = getattr(sampler, "validate", None)
     warnings = list(check(sc) or []) if callable(check) else []
-    nominal = _registered_nominal(sc)
+    from jaxsmc import scenarios
+
+    nominal = scenarios.registered(sc)
     if nominal is not None:
         from jaxsmc.analysis.dispersion import lost_settings
 
@@ -456,19 +458,6 @@ def prepare(sc: Scenario, sampler) -> list[str]:
                 "Dispersion.replace_entry in Python; docs/robustness.md), or leave the setting out"
             )
     return warnings
-
-
-def _registered_nominal(sc: Scenario) -> Scenario | None:
-    """The registered scenario ``sc.name`` with ``sc``'s controller (None if not registered)."""
-    from jaxsmc import scenarios
-
-    if sc.name not in scenarios.names():
-        return None
-    nominal = scenarios.entry(sc.name).factory()
-    try:
-        return nominal.replace(controller=sc.controller.name)
-    except ValueError:  # a controller of the user's own: its gains have no registered nominal
-        return nominal.replace(controller=sc.controller, gains=sc.gains)
 
 
 def _replaced_by(sampler, at: str) -> str:

@@ -728,16 +728,9 @@ class TuneResult:
             ),
         }
 
-    def _settings(self) -> list[str]:
-        """The scenario's settings beyond the registered one (none for a scenario of its own)."""
-        from jaxsmc import scenarios
-
-        if self.scenario.name not in scenarios.names():
-            return []
-        return scenarios.settings(self.scenario)
-
     def save(self, out) -> dict:
         """Write ``out/results.json`` and ``out/gains.json`` (the tuned gains); returns paths."""
+        from jaxsmc import scenarios
         from jaxsmc.analysis.gains_io import save_gains
         from jaxsmc.analysis.storage import write_atomic
 
@@ -753,7 +746,7 @@ class TuneResult:
             "val_objective_paper": data["val_objective_paper"],
             "val_objective_tuned": data["val_objective_tuned"],
             "recheck": f"jaxsmc montecarlo {self.scenario.name} --gains {out / 'gains.json'} "
-            + "".join(f"--set {shlex.quote(x)} " for x in self._settings())
+            + "".join(f"--set {shlex.quote(x)} " for x in scenarios.settings(self.scenario))
             + "--samples N --seed S (S != the tuning seed for samples it never saw)",
         }
         gains = save_gains(out / "gains.json", self.gains_tuned, self.scenario, info=info)

@@ -27,6 +27,7 @@ __all__ = [
     "settable",
     "check",
     "settings",
+    "registered",
     "describe",
     "Entry",
     "SCALAR_SETTINGS",
@@ -376,14 +377,29 @@ def override(sc: Scenario, key: str, value) -> Scenario:
     raise _unknown(sc, key, "not a scenario setting nor a plant parameter")
 
 
+def registered(sc: Scenario) -> Scenario | None:
+    """The registered scenario ``sc.name`` with ``sc``'s controller: what ``sc`` was made from
+    (None when the name is not registered). A controller of the user's own keeps ``sc``'s gains,
+    which then have no registered nominal."""
+    if sc.name not in names():
+        return None
+    nominal = get(sc.name)
+    try:
+        return nominal.replace(controller=sc.controller.name)
+    except ValueError:
+        return nominal.replace(controller=sc.controller, gains=sc.gains)
+
+
 def settings(sc: Scenario) -> list[str]:
     """The ``--set`` items (``KEY=VALUE``) that turn the registered scenario ``sc.name``, with
     ``sc``'s controller, into ``sc`` but for its gains: what a command must repeat to run ``sc``
-    again (beside ``--gains FILE``). Static settings inside the parameters (``fast_math``) are
-    not listed."""
+    again (beside ``--gains FILE``); none for an unregistered name. Static settings inside the
+    parameters (``fast_math``) are not listed."""
     import jax
 
-    nominal = get(sc.name, controller=sc.controller.name)
+    nominal = registered(sc)
+    if nominal is None:  # a scenario of the user's own: nothing to say it differs from
+        return []
     out = [
         f"{key}={v if isinstance(v, str) else 'null' if v is None else _text(v)}"
         for key in ("t_final", "dt", "control_dt", "integrator")
