@@ -1,19 +1,58 @@
-# Every target works on a fresh machine with only python3: the venv is created on first use.
+# Every target works on a fresh machine with only python3: the venv is created on first use, from
+# the lock (requirements/dev.txt: exact versions with hashes; `make lock` regenerates it).
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
+LOCK    := requirements/dev.txt
+UV      := uv==0.13.15
+# Two workers: the suite is compile-bound, one core each.
+PYTEST  := -m pytest -n 2
 
-.PHONY: test demo lint clean notebooks api
+.PHONY: test test-long test-all test-latest lock digests demo lint clean notebooks api
 
-$(STAMP): pyproject.toml
+$(STAMP): $(LOCK) pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+# The fast tier: every correctness test that is not marked `slow` (README: the time on 2 cores).
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2  # two workers: the suite is compile-bound, one core each
+	$(BIN)/python $(PYTEST) -m "not slow"
+
+# The long tier: notebooks executed, every study's smoke, bench, wheel, multi-process checks.
+test-long: $(STAMP)
+	$(BIN)/python $(PYTEST) -m slow
+
+test-all: test test-long
+
+# The newest releases pyproject.toml's ranges allow, in a venv of their own, whole suite: a break
+# is found here before a user finds it. The bit-identity digests hold for the locked versions
+# only (tests/data/digests.json says which) and are skipped, with the versions named, otherwise.
+test-latest:
+	rm -rf .venv-latest
+	$(PY) -m venv .venv-latest
+	.venv-latest/bin/python -m pip install --quiet --upgrade pip
+	.venv-latest/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e ".[dev]"
+	.venv-latest/bin/python -m pip freeze --exclude-editable > .venv-latest/versions.txt
+	.venv-latest/bin/python $(PYTEST)
+
+# requirements/{core,dev}.txt from pyproject.toml's ranges: one version of each package for every
+# platform and Python the project supports (uv's universal resolution, fewest versions).
+lock:
+	test -x .venv-lock/bin/uv || ($(PY) -m venv .venv-lock && .venv-lock/bin/python -m pip install --quiet $(UV))
+	.venv-lock/bin/uv pip compile pyproject.toml --universal --fork-strategy fewest \
+	    --python-version 3.11 --generate-hashes --custom-compile-command "make lock" -q \
+	    -o requirements/core.txt
+	.venv-lock/bin/uv pip compile pyproject.toml --extra dev --universal --fork-strategy fewest \
+	    --python-version 3.11 --generate-hashes --custom-compile-command "make lock" -q \
+	    -o requirements/dev.txt
+
+# tests/data/digests.json: the bit-identity digests, recorded with this venv's versions.
+digests: $(STAMP)
+	$(BIN)/python tools/gen_digests.py
 
 demo: $(STAMP)
 	$(BIN)/python studies/lv_montecarlo.py --samples 512 --out out/demo
@@ -32,4 +71,4 @@ api: $(STAMP)
 	$(BIN)/python tools/gen_api.py
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) .venv-latest .venv-lock out .pytest_cache build dist
