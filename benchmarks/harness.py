@@ -56,6 +56,7 @@ from jaxsmc.cpu import cores
 from jaxsmc.metrics import IntegralErrors, PeakError
 from jaxsmc.sim.batch import CHUNKS, batch_rollout, block_size, chunked_rollout, draw, run_blocks
 from jaxsmc.sim.rollout import rollout
+from jaxsmc.version import versions
 
 __all__ = [
     "LOOPS",
@@ -784,6 +785,7 @@ def machine() -> dict:
         "jax": jax.__version__,
         "numpy": np.__version__,
         "numba": numba_version,
+        "versions": versions(),  # jaxlib and optax too, as every result's manifest
         "devices": [str(d) for d in jax.devices()],
         "load_average": list(os.getloadavg()),
     }

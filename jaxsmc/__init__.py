@@ -7,22 +7,22 @@ tr = js.simulate(sc)
 mc = js.monte_carlo(sc, n=1024, seed=0)
 """
 
-__version__ = "0.1.0"
-
-from jaxsmc import scenarios  # noqa: E402
-from jaxsmc.analysis.compare import Comparison, compare  # noqa: E402
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain  # noqa: E402
-from jaxsmc.analysis.gains_io import load_gains  # noqa: E402
-from jaxsmc.analysis.montecarlo import MonteCarloResult, monte_carlo  # noqa: E402
-from jaxsmc.analysis.sensitivity import sensitivity  # noqa: E402
-from jaxsmc.analysis.tune import tune  # noqa: E402
-from jaxsmc.analysis.worstcase import worst_case  # noqa: E402
-from jaxsmc.cpu import use_cpu_cores  # noqa: E402
-from jaxsmc.sim.rollout import Trajectory, rollout, simulate  # noqa: E402
-from jaxsmc.sim.scenario import Scenario  # noqa: E402
+from jaxsmc import scenarios
+from jaxsmc.analysis.compare import Comparison, compare
+from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+from jaxsmc.analysis.gains_io import load_gains
+from jaxsmc.analysis.montecarlo import MonteCarloResult, monte_carlo
+from jaxsmc.analysis.sensitivity import sensitivity
+from jaxsmc.analysis.tune import tune
+from jaxsmc.analysis.worstcase import worst_case
+from jaxsmc.cpu import use_cpu_cores
+from jaxsmc.sim.rollout import Trajectory, rollout, simulate
+from jaxsmc.sim.scenario import Scenario
+from jaxsmc.version import __version__, versions
 
 __all__ = [
     "__version__",
+    "versions",
     "scenarios",
     "Scenario",
     "simulate",

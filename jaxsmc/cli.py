@@ -16,6 +16,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from jaxsmc.version import __version__
+
 EPILOG = """examples:
   jaxsmc list
   jaxsmc simulate flexarm-regulation --controller asosmc --plot arm.png
@@ -218,7 +220,7 @@ def cmd_simulate(args) -> int:
                         "gains_file": getattr(args, "gains", None),
                         "t_final": sc.t_final,
                         "dt": sc.dt,
-                        "version": js.__version__,
+                        "versions": js.versions(),
                     },
                     "fail_step": tr.fail_step,
                     "metrics": _jsonable(tr.metrics),
@@ -731,15 +733,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"jaxsmc: error: {message} (see `{self.prog} --help`)\n")
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("jaxsmc")
-    except PackageNotFoundError:  # a source tree that was not installed
-        return "unknown"
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="jaxsmc",
@@ -756,7 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
         "JAX_NUM_CPU_DEVICES / XLA_FLAGS ask for); results do not depend on it. Give it before "
         "the command: jaxsmc --cpu-devices 1 montecarlo ...",
     )
-    p.add_argument("--version", action="version", version=f"jaxsmc {_version()}")
+    p.add_argument("--version", action="version", version=f"jaxsmc {__version__}")
     p.add_argument(
         "--import",
         dest="imports",

@@ -21,13 +21,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc import __version__
 from jaxsmc.analysis.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
 from jaxsmc.reporting.stats import describe, wilson_interval
 from jaxsmc.sim import progress
 from jaxsmc.sim.batch import count_blocks, run_batch, sample
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.version import versions
 
 __all__ = ["monte_carlo", "MonteCarloResult", "ResultsFolderError"]
 
@@ -316,7 +316,7 @@ def study(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) ->
     ``finish`` hook is known by its name only, and a closure of that name may draw otherwise.
     """
     return {
-        "versions": {"jaxsmc": __version__, "jax": jax.__version__},
+        "versions": versions(),
         "scenario": sc.name,
         "plant": sc.plant.name,
         "controller": sc.controller.name,
