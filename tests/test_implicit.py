@@ -12,9 +12,9 @@ and on the command line; gradients and vmap through the implicit laws.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 
+import digests
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -189,39 +189,18 @@ def test_double_integrator_implicit_reaches_the_order_without_chattering():
 
 
 # --- (c) the paper scenarios ---------------------------------------------------------------------
-def _digest(tr) -> str:
-    h = hashlib.sha256()
-    for a in (
-        tr.u_cmd,
-        tr.u,
-        tr.x,
-        *[tr.metrics[k] for k in sorted(tr.metrics)],
-        *[tr.signals[k] for k in sorted(tr.signals)],
-    ):
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()[:20]
-
-
-#: sha256 (first 20 hex digits) of u_cmd, u, x, metrics and signals of ``js.simulate(sc,
-#: log_every=1)`` (float32, this venv's jax 0.10.2 on the 2-core x86 CPU). Recorded with the code
-#: before issue 14, and recorded again when Performance II moved XLA's kernel boundaries (the
-#: carried reference and plant forcing, the arm's angle-addition disturbance: a last-bit change,
-#: docs/performance.md); the explicit laws were not touched by either. The launch vehicle's
-#: float32 fast path (``LVParams.fast_math``, session 17) moved the 22 s run's digest; with
-#: ``fast_math=False`` that run still gives the earlier 9a2b1abaab327200bf79 (checked when it was
-#: recorded), and the 0.4 s runs did not move. Regenerate with the same digest on the commit
-#: before when jax or XLA changes.
-_BEFORE = {
-    # 0.4 s from the default x0 (launch vehicle: body rates + (1e-3, −2e-3, 1.5e-3) rad/s)
-    f"{LV}/smc": "6647a5fb3a9aae473e71",
-    f"{LV}/smc-bl": "a8cf2e62aa35b3978bb2",
-    f"{LV}/sta": "f8659eaa0658899c0e1a",
-    f"{ARM}/asmc": "c959fe8c121d086c4ac6",
-    # the long runs of (c), the faults of 20 s included
-    f"{LV}/adaptive-sta@22": "13a0e82f1088f23ac35b",
-    f"{ARM}/sosmc@10": "28adee316afc11ca86d0",
-    f"{ARM}/asosmc@10": "b9abb3162bc895644205",
-}
+# The digests of the explicit laws (tests/data/digests.json, `make digests`): recorded with the
+# code before issue 14, and again when Performance II moved XLA's kernel boundaries (the carried
+# reference and plant forcing, the arm's angle-addition disturbance: a last-bit change,
+# docs/performance.md); the explicit laws were not touched by either. The launch vehicle's float32
+# fast path (``LVParams.fast_math``, session 17) moved the 22 s run's digest; with
+# ``fast_math=False`` that run still gives the earlier 9a2b1abaab327200bf79, and the 0.4 s runs
+# did not move.
+def _recorded(key: str) -> str:
+    why = digests.mismatch()
+    if why:
+        pytest.skip(why)
+    return digests.recorded()["digests"][key]
 
 
 def _tv(u, t_final):
@@ -239,7 +218,7 @@ def test_implicit_cuts_chattering_and_keeps_the_peak_error(name, c, t_final):
         for d in ("explicit", "implicit")
     }
     exp, imp = runs["explicit"], runs["implicit"]
-    assert _digest(exp) == _BEFORE[f"{name}/{c}@{t_final:g}"]  # (d) for the long runs
+    assert digests.digest(exp) == _recorded(f"{name}/{c}@{t_final:g}")  # (d) for the long runs
     assert imp.fail_step == -1
     if name == LV:  # the peak attitude error, over the run and in the 2 s after the 20 s faults
         windows = [exp.t >= 0, (exp.t >= 20.0) & (exp.t <= 22.0)]
@@ -261,11 +240,9 @@ def test_implicit_cuts_chattering_and_keeps_the_peak_error(name, c, t_final):
     [(LV, "smc"), (LV, "smc-bl"), (LV, "sta"), (ARM, "asmc")],
 )
 def test_explicit_default_is_bit_identical_to_before(name, c):
-    sc = js.scenarios.get(name, controller=c, t_final=0.4)
+    sc = digests.scenario(f"{name}/{c}")
     assert sc.gains.switching.discretization == "explicit"
-    if name == LV:
-        sc = sc.replace(x0=jnp.asarray(sc.x0).at[3:6].add(jnp.asarray((1e-3, -2e-3, 1.5e-3))))
-    assert _digest(js.simulate(sc, log_every=1)) == _BEFORE[f"{name}/{c}"]
+    assert digests.digest(js.simulate(sc, log_every=1)) == _recorded(f"{name}/{c}")
 
 
 # --- (e) selection, the command line, gradients, vmap ---------------------------------------------
@@ -329,3 +306,11 @@ def test_gradients_through_implicit_rollouts_match_finite_differences():
         fd = (np.asarray(values[1:4]) - np.asarray(values[4:7])) / (2 * np.asarray(steps))
         assert np.all(grad != 0.0) and np.all(np.isfinite(grads))
         np.testing.assert_allclose(grad, fd, rtol=1e-4)
+
+
+def test_digests_skip_naming_the_versions_when_the_install_differs(monkeypatch):
+    have = digests.installed()
+    monkeypatch.setattr(digests, "installed", lambda: have | {"jaxlib": "99.0"})
+    why = digests.mismatch()
+    rec = digests.recorded()["versions"]["jaxlib"]
+    assert f"jaxlib {rec} recorded, 99.0 installed" in why and "make digests" in why

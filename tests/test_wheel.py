@@ -42,10 +42,8 @@ def wheel_venv(tmp_path_factory):
         (src / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, src / f)
     dist = tmp / "dist"
-    r = _run(
-        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist), str(src)],
-        cwd=tmp, env=os.environ.copy(),
-    )  # fmt: skip
+    build = [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist)]
+    r = _run([*build, str(src)], cwd=tmp, env=os.environ.copy())
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     (wheel,) = dist.glob("jaxsmc-*.whl")
     venv = tmp / "venv"
