@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import hashlib
 import json
+import math
 import shutil
 import sys
 from pathlib import Path
@@ -584,6 +585,7 @@ def _pair(text: str, what: str) -> tuple[float, float]:
 
 def cmd_tune(args) -> int:
     import jaxsmc as js
+    from jaxsmc.analysis.tune import TuneInterrupted, tune_objective
     from jaxsmc.sim.keys import check_seed
 
     # -- every argument is checked (by tune, before its first rollout) -------------------------
@@ -602,42 +604,36 @@ def cmd_tune(args) -> int:
             raise ValueError(f"--bound expects NAME=LOW,HIGH (e.g. lam=1,200), got {item!r}")
         bounds[name.strip()] = _pair(val, f"--bound {name.strip()}")
     frozen = [f.strip() for f in (args.freeze or "").split(",") if f.strip()]
-    result = js.tune(
-        sc,
-        n_train=args.samples,
-        n_val=args.val_samples,
-        steps=args.steps,
-        seed=args.seed,
-        objective=args.objective,
-        learning_rate=args.lr,
-        frozen=frozen,
-        bounds=bounds or None,
-        eps=eps,
-        fresh=args.fresh,
-        eval_every=args.eval_every,
-        baseline=None if args.no_baseline else "cma",
-        progress=not args.quiet,
-        out=args.out,
-    )
-    v = result.validation
-    print(f"{sc.name} / {sc.controller.name}: {result.objective.describe(result.scales)}")
-    print(
-        f"  validation samples [0, {result.n_val}) of seed {result.seed}, training "
-        f"[{result.n_val}, {result.n_val + result.n_train}); {result.rollouts_used} rollouts"
-    )
-    for name in ("paper", "tuned", "baseline"):
-        if name in v:
-            lo, hi = v[name]["ci95"]
-            print(f"  {name:8s} {v[name]['objective']:.4g}  (bootstrap 95 % [{lo:.4g}, {hi:.4g}])")
-    d = result.paired
-    print(
-        f"  tuned − paper {d['objective_difference']:+.4g} "
-        f"[{d['objective_difference_ci95'][0]:+.4g}, {d['objective_difference_ci95'][1]:+.4g}]"
-        f" ({result.improvement_pct:.1f} % lower)"
-    )
-    if result.skipped:
-        print(f"  {len(result.skipped)} step(s) skipped (non-finite gradient): "
-              + ", ".join(str(s["step"]) for s in result.skipped))  # fmt: skip
+    penalty = {}
+    if args.failure_penalty is not None:
+        if not (math.isfinite(args.failure_penalty) and args.failure_penalty > 0):
+            raise ValueError(f"--failure-penalty must be a finite number > 0, got "
+                             f"{args.failure_penalty!r}")  # fmt: skip
+        penalty["failure"] = args.failure_penalty
+    try:
+        result = js.tune(
+            sc,
+            n_train=args.samples,
+            n_val=args.val_samples,
+            steps=args.steps,
+            seed=args.seed,
+            objective=tune_objective(args.objective, **penalty),
+            learning_rate=args.lr,
+            frozen=frozen,
+            bounds=bounds or None,
+            eps=eps,
+            fresh=args.fresh,
+            eval_every=args.eval_every,
+            baseline=None if args.no_baseline else "cma",
+            progress=not args.quiet,
+            out=args.out,
+            selection=args.select,
+            resume=args.resume,
+        )
+    except TuneInterrupted as err:  # tune's own line: it keeps steps, no chunks
+        print(f"jaxsmc: interrupted; {err}", file=sys.stderr)
+        return 130
+    print(result.headline())
     if args.out:
         print(f"gains: {Path(args.out) / 'gains.json'}")
         print(f"results: {Path(args.out) / 'results.json'}")
@@ -1001,7 +997,27 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-baseline", action="store_true", help="skip the CMA-ES baseline at equal rollouts"
     )
     sp.add_argument(
-        "--out", metavar="DIR", help="write results.json and gains.json here (default: print only)"
+        "--failure-penalty",
+        type=float,
+        metavar="V",
+        help="what a diverged sample counts as, in objective units (default: 10 × the worst "
+        "healthy value of the starting gains' training batch, fixed for the whole tuning)",
+    )
+    sp.add_argument(
+        "--select",
+        choices=("fewest-failures", "objective"),
+        default="fewest-failures",
+        help="the best iterate: fewest diverged training samples first, then the objective "
+        "(default), or the objective alone (may trade healthy samples for failures)",
+    )
+    sp.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write results.json and gains.json here, and keep the finished steps while tuning "
+        "(default: print only)",
+    )
+    sp.add_argument(
+        "--resume", action="store_true", help="continue the interrupted tuning in --out"
     )
     sp.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     sp.set_defaults(fn=cmd_tune)

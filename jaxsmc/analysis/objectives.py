@@ -14,6 +14,7 @@ penalty: ``failure="worst"`` (default) — ``factor`` × the worst healthy value
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from collections.abc import Callable
 
@@ -46,7 +47,7 @@ class Objective:
         if isinstance(self.failure, str):
             if self.failure != "worst":
                 raise ValueError(f"failure must be 'worst' or a number, got {self.failure!r}")
-        elif not jnp.isfinite(self.failure):
+        elif not math.isfinite(self.failure):  # a host number (no jnp: built inside traces)
             raise ValueError(f"failure penalty must be finite, got {self.failure!r}")
         if not self.factor >= 1:
             raise ValueError(f"factor must be >= 1 (a failure never pays), got {self.factor!r}")

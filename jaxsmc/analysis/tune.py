@@ -80,6 +80,7 @@ import optax
 
 from jaxsmc.analysis.montecarlo import check_run_size, prepare
 from jaxsmc.analysis.objectives import Objective, objective
+from jaxsmc.reporting.stats import wilson_interval
 from jaxsmc.sim.batch import run_batch, sample
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.rollout import rollout, state_dtype
@@ -88,6 +89,7 @@ from jaxsmc.sim.scenario import Scenario
 __all__ = [
     "tune",
     "TuneResult",
+    "TuneInterrupted",
     "TuneObjective",
     "tune_objective",
     "GainSpace",
@@ -99,6 +101,11 @@ __all__ = [
 ]
 
 FORMAT = "jaxsmc-tune/1"
+#: An interrupted tuning's finished steps, in its --out folder until the tuning finishes.
+STATE = "tune_state.json"
+STATE_FORMAT = "jaxsmc-tune-state/1"
+#: Halvings a step gets when every training sample diverges after it (1/64 of it at the last).
+MAX_HALVINGS = 6
 #: Fields that describe a law's structure rather than a gain: frozen unless ``frozen`` says
 #: otherwise (adaptive-sta's fuzzy rules: centres, widths and input scale).
 DEFAULT_FROZEN = ("centres", "widths", "scale")
@@ -125,6 +132,8 @@ class TuneObjective:
     failure: str | float = "worst"
     factor: float = 10.0
     floor: float = 1e6
+    #: what a numeric ``failure`` was fixed from (``fixed``), for the description
+    reference: str = ""
 
     def __post_init__(self):
         if not self.terms:
@@ -139,6 +148,47 @@ class TuneObjective:
         if not 0.0 < self.level < 1.0:
             raise ValueError(f"CVaR level must be in (0, 1), got {self.level!r}")
         self.penalty  # noqa: B018 - checks failure/factor
+
+    def check_weights(self, dtype) -> None:
+        """Refuse a weight the run's arithmetic cannot carry: 0, subnormal or infinite in ``dtype``
+        (its square too: the optimiser squares gradients ~ the weight), or, beside a larger
+        weight, below ``dtype``'s resolution (the sum cannot see its term)."""
+        fi = np.finfo(dtype)
+        lo, hi = math.sqrt(fi.tiny), math.sqrt(fi.max)
+        top = max(w for _, w in self.terms)
+        for term, w in self.terms:
+            if not lo <= w <= hi:
+                raise ValueError(
+                    f"objective weight {w:g} of {term.name} is outside what a {fi.dtype} run "
+                    f"carries ({lo:.2g} … {hi:.2g}: the weighted term and its squared gradient "
+                    f"must be normal {fi.dtype} numbers); each term is already over its starting "
+                    "mean, so a weight is its share: give one near 1"
+                )
+            if w / top < fi.eps:
+                raise ValueError(
+                    f"objective weight {w:g} of {term.name} is below {fi.dtype}'s resolution "
+                    f"next to weight {top:g} (ratio {w / top:.2g} < {fi.eps:.2g}): the term "
+                    "cannot change the objective; raise it or leave the term out"
+                )
+
+    def fixed(self, values, failed) -> TuneObjective:
+        """This objective with ``failure="worst"`` fixed on a reference batch (per-sample
+        ``values``, ``failed``: the starting gains' training batch): ``factor`` × its worst
+        healthy value, then a stated constant for every candidate scored with it. A numeric
+        ``failure`` is kept. ValueError when the batch has no healthy finite value."""
+        if self.failure != "worst":
+            return self
+        v = np.asarray(values, np.float64)
+        ok = ~np.asarray(failed, bool) & np.isfinite(v)
+        if not ok.any():
+            raise ValueError("no healthy sample to fix the failure penalty on")
+        worst = float(np.abs(v[ok]).max())
+        return dataclasses.replace(
+            self,
+            failure=self.factor * worst,
+            reference=f"{self.factor:g} × {worst:.4g}, the worst healthy value of the starting "
+            "gains' training batch, fixed for the whole tuning",
+        )
 
     @property
     def penalty(self) -> Objective:
@@ -196,6 +246,7 @@ class TuneObjective:
             f"{risk} over samples of [{' + '.join(parts)}]"
             + (" (each term over the paper's training mean)" if scales is not None else "")
             + f"; {self.penalty.penalty_text()}"
+            + (f" ({self.reference})" if self.reference else "")
         )
 
 
@@ -665,11 +716,89 @@ class TuneResult:
     optimizer: str
     surrogate: str | None
     gains_baseline: object = None
+    backtracked: list = dataclasses.field(default_factory=list)
+    stopped: dict | None = None
+    selection: str = "fewest-failures"
+
+    @property
+    def regression(self) -> str | None:
+        """Why the tuning is a regression whatever its objective says: the tuned gains diverge on
+        more validation samples than the paper's (None when they do not)."""
+        p, t = (self.validation[k]["failed"] for k in ("paper", "tuned"))
+        if t > p:
+            return (
+                f"the tuned gains diverge on {t} of {self.n_val} validation samples, the "
+                f"starting gains on {p}"
+            )
+        return None
 
     @property
     def improvement_pct(self) -> float:
+        """100 (paper − tuned) / paper on the validation objective; NaN for a ``regression`` (a
+        tuning that made failures more frequent is no improvement) or a paper's objective of 0."""
         p, t = self.validation["paper"]["objective"], self.validation["tuned"]["objective"]
-        return 100.0 * (p - t) / p if p else float("nan")
+        if self.regression or not p:
+            return float("nan")
+        return 100.0 * (p - t) / p
+
+    def headline(self) -> str:
+        """The result in a few lines: the objective and the divergence (and success) rate with
+        their 95 % intervals for the paper's, the tuned and the baseline gains, side by side, on
+        the validation samples; the verdict; every rejected or skipped step."""
+        sc, v = self.scenario, self.validation
+        rule = (
+            "the lowest objective"
+            if self.selection == "objective"
+            else "fewest diverged training samples first, then the lowest objective"
+        )
+        lines = [
+            f"{sc.name} / {sc.controller.name}: {self.objective.describe(self.scales)}",
+            f"  validation samples [0, {self.n_val}) of seed {self.seed}, training "
+            f"[{self.n_val}, {self.n_val + self.n_train}); {self.rollouts_used} rollouts; "
+            f"selected: step {self.selected_step} ({rule})",
+        ]
+        for name in ("paper", "tuned", "baseline"):
+            if name not in v:
+                continue
+            r = v[name]
+            lo, hi = r["ci95"]
+            flo, fhi = r["failed_ci95"]
+            line = (
+                f"  {name:8s} {r['objective']:.4g} (bootstrap 95 % [{lo:.4g}, {hi:.4g}]); "
+                f"diverged {r['failed']}/{self.n_val} = {100 * r['failed'] / self.n_val:.1f} % "
+                f"(Wilson 95 % [{100 * flo:.1f}, {100 * fhi:.1f}] %)"
+            )
+            if "success_rate" in r:
+                slo, shi = r["success_ci95"]
+                line += (
+                    f"; success {100 * r['success_rate']:.1f} % "
+                    f"[{100 * slo:.1f}, {100 * shi:.1f}] %"
+                )
+            lines.append(line)
+        d = self.paired
+        lo, hi = d["objective_difference_ci95"]
+        change = f"  tuned − paper {d['objective_difference']:+.4g} [{lo:+.4g}, {hi:+.4g}]: "
+        pct = self.improvement_pct
+        if self.regression:
+            change += f"REGRESSION, not an improvement: {self.regression}"
+        elif not math.isfinite(pct):
+            change += "no relative change (the paper's objective is 0)"
+        else:
+            change += f"{abs(pct):.1f} % {'lower' if pct >= 0 else 'higher'}"
+        lines.append(change)
+        for b in self.backtracked:
+            lines.append(
+                f"  step {b['step']}: every training sample diverged after it; "
+                + (f"retried at 1/{2 ** b['halvings']} of it" if b["scale"] else "rejected")
+            )
+        if self.stopped:
+            lines.append(f"  stopped: {self.stopped['reason']}")
+        if self.skipped:
+            lines.append(
+                f"  {len(self.skipped)} step(s) skipped (non-finite gradient): "
+                + ", ".join(str(s["step"]) for s in self.skipped)
+            )
+        return "\n".join(lines)
 
     def scenario_with(self, which: str = "tuned") -> Scenario:
         """The scenario with the ``which`` gains (paper, tuned, final, baseline)."""
@@ -711,12 +840,21 @@ class TuneResult:
                 self.validation["baseline"]["objective"] if "baseline" in self.validation else None
             ),
             "improvement_pct": self.improvement_pct,
+            "regression": self.regression,
+            "headline": self.headline().splitlines(),
+            "failure_penalty": {
+                "value": self.objective.failure,
+                "reference": self.objective.reference or "stated",
+            },
+            "selection": self.selection,
             "paired_tuned_minus_paper": self.paired,
             "validation": val,
             "selected_step": self.selected_step,
             "rollouts_used": self.rollouts_used,
             "baseline": self.baseline,
             "skipped_steps": self.skipped,
+            "backtracked_steps": self.backtracked,
+            "stopped": self.stopped,
             "history": self.history,
             "evaluations": self.evals,
             "timings_s": self.timings,
@@ -813,10 +951,19 @@ def tune(
     devices=None,
     progress=None,
     out=None,
+    selection: str = "fewest-failures",
+    resume: bool = False,
 ) -> TuneResult:
     """Tune ``scenario``'s controller gains (see the module docstring); ``out=DIR``: the folder is
     checked before any rollout (a foreign or earlier result folder is refused), locked while
-    tuning, and gets ``results.json`` and ``gains.json``.
+    tuning, keeps the finished steps in ``DIR/tune_state.json`` (written atomically after each)
+    and gets ``results.json`` and ``gains.json``; ``resume=True`` continues the interrupted
+    tuning kept there (the same arguments; another tuning is refused, naming what differs).
+    An interruption (Ctrl-C) raises ``TuneInterrupted``, saying what is kept.
+
+    ``selection``: ``"fewest-failures"`` (the best iterate has the fewest diverged training
+    samples, then the lowest objective) or ``"objective"`` (the lowest objective, whatever it
+    diverges on: a trade the user asks for).
 
     ``eps``: (start, end) of the surrogate's width (default: the controller's own width → 1/100
     of it), a number (constant) or a function of the step. ``val_history``: validation samples
@@ -836,6 +983,11 @@ def tune(
     seed = check_seed(seed)
     check_run_size(n_val + n_train * (steps if fresh else 1))
     obj = tune_objective(objective)
+    obj.check_weights(state_dtype(sc.x0))
+    if selection not in ("fewest-failures", "objective"):
+        raise ValueError(f"selection must be 'fewest-failures' or 'objective', got {selection!r}")
+    if resume and out is None:
+        raise ValueError("resume needs out (the folder of the interrupted tuning)")
     if optimizer is None:
         for name, v in (("learning_rate", learning_rate), ("max_grad_norm", max_grad_norm)):
             ok = isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -883,17 +1035,62 @@ def tune(
     prepare(sc, sampler)
     _check_terms(sc, sampler, obj, metrics)
     train_metrics = _needed_metrics(sc, obj, metrics)
-    with contextlib.ExitStack() as stack:
-        if out is not None:  # checked and locked before any rollout
-            stack.enter_context(_result_folder(out))
-        result = _tune(
-            sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, steps, fresh,
-            surrogate if smooth else None, schedule, eval_every, val_history, baseline,
-            baseline_sigma, baseline_rollouts, metrics, train_metrics, devices, progress,
+    plan = None
+    if out is not None:  # what the kept state must have been made by to be continued
+        from jaxsmc.analysis.montecarlo import study
+
+        tuning = dict(
+            objective=obj.spec, failure=obj.failure, factor=obj.factor, floor=obj.floor,
+            n_train=n_train, n_val=n_val, steps=steps, fresh=fresh, eval_every=eval_every,
+            val_history=val_history, baseline=baseline, baseline_sigma=baseline_sigma,
+            baseline_rollouts=baseline_rollouts, optimizer=opt_text, surrogate=surrogate,
+            schedule=schedule, tuned=space.names, frozen=space.frozen, low=space.low,
+            high=space.high, selection=selection,
         )  # fmt: skip
+        n_study = n_val + n_train * (steps if fresh else 1)
+        plan = _jsonable({"study": study(sc, sampler, n_study, seed, 0, metrics), "tuning": tuning})
+        plan = json.loads(json.dumps(plan))
+    with contextlib.ExitStack() as stack:
+        state, keep = None, None
+        if out is not None:  # checked and locked before any rollout
+            state = stack.enter_context(_result_folder(out, plan, resume))
+            keep = partial(_keep, Path(out), plan)
+        try:
+            result = _tune(
+                sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, steps, fresh,
+                surrogate if smooth else None, schedule, eval_every, val_history, baseline,
+                baseline_sigma, baseline_rollouts, metrics, train_metrics, devices, progress,
+                selection, keep, state,
+            )  # fmt: skip
+        except KeyboardInterrupt:
+            raise TuneInterrupted(_interrupted(out, steps)) from None
         if out is not None:
             result.save(out)
+            (Path(out) / STATE).unlink(missing_ok=True)  # results.json holds its history now
         return result
+
+
+class TuneInterrupted(KeyboardInterrupt):
+    """A tuning interrupted (Ctrl-C); its message says what is kept and how to continue."""
+
+
+def _interrupted(out, steps) -> str:
+    if out is None:
+        return "nothing is kept (give --out DIR to keep a tuning's finished steps and --resume it)"
+    path = Path(out) / STATE
+    if not path.exists():
+        return f"no step had finished, nothing is kept in {out}; rerun without --resume"
+    done = json.loads(path.read_text())["step"]
+    return (
+        f"{done} of {steps} steps finished and are kept in {path}; rerun the same command with "
+        "--resume to continue"
+    )
+
+
+def _keep(out: Path, plan, state) -> None:
+    from jaxsmc.analysis.storage import write_atomic
+
+    write_atomic(out / STATE, json.dumps({**state, "plan": plan}) + "\n")
 
 
 def _needed_metrics(sc, obj, metrics=None) -> tuple | None:
@@ -951,27 +1148,109 @@ def _check_terms(sc, sampler, obj, metrics) -> None:
 
 
 @contextlib.contextmanager
-def _result_folder(out):
-    from jaxsmc.analysis.storage import LOCK, ResultsFolderError, check_writable, folder_lock
+def _result_folder(out, plan, resume):
+    """Check and lock ``out``; yields the kept state to continue (``resume``) or None."""
+    from jaxsmc.analysis.montecarlo import _differences
+    from jaxsmc.analysis.storage import (
+        LOCK,
+        ResultsFolderError,
+        check_writable,
+        folder_lock,
+        read_json,
+    )
 
     out = Path(out)
     check_writable(out, "--out", folder=True)
+    kept = out / STATE
     if out.exists():
-        if (out / "results.json").exists():
+        if (out / "results.json").exists() and not kept.exists():
             raise ResultsFolderError(
                 f"{out} already holds a tuning result; choose another --out (or remove it)"
             )
-        if any(p.name != LOCK for p in out.iterdir()):
+        if any(p.name not in (LOCK, STATE, "results.json") for p in out.iterdir()):
             raise ResultsFolderError(
                 f"{out} exists, is not empty and is not a jaxsmc results folder; use another --out"
             )
     with folder_lock(out):
-        yield out
+        state = None
+        if kept.exists():
+            state = read_json(kept, "kept tuning state")
+            if state.get("format") != STATE_FORMAT:
+                raise ResultsFolderError(f"{kept} is not a tuning state of this version")
+            if not resume:
+                raise ResultsFolderError(
+                    f"{out} holds an interrupted tuning ({state.get('step')} steps finished); "
+                    "pass --resume to continue it, or choose another --out"
+                )
+            have = state.pop("plan", {})
+            if have != plan:
+                diff = []
+                for part in ("study", "tuning"):
+                    diff += _differences(have.get(part, {}), plan[part])
+                raise ResultsFolderError(
+                    f"{out} holds another tuning (differs in: {'; '.join(diff) or 'settings'}); "
+                    "use another --out"
+                )
+        elif resume:
+            raise ResultsFolderError(f"{out} holds no interrupted tuning to resume ({STATE})")
+        yield state
+
+
+def _check_start(obj, values, terms, fail, train_idx, seed) -> None:
+    """Refuse a tuning its start cannot move: every training sample diverges (a diverged sample
+    carries no gradient), or the objective is not finite or identically 0 on the healthy ones
+    (nothing to lower; a relative change would be 0/0)."""
+    ok = fail < 0
+    where = f"training samples [{train_idx[0]}, {train_idx[-1] + 1}) of seed {seed}"
+    if not ok.any():
+        raise ValueError(
+            f"every training sample diverges under the starting gains: {fail.size} of "
+            f"{fail.size} ({where}) fail, the first at step {int(fail.min())}; a diverged sample "
+            "carries no gradient, so no step can move them: start from gains that keep some "
+            "samples bounded (e.g. the controller's defaults), or a shorter t_final"
+        )
+    for j, name in enumerate(obj.names):
+        if not np.isfinite(terms[ok, j]).any():
+            raise ValueError(
+                f"objective term {name} is not finite on any healthy training sample under the "
+                f"starting gains ({where}): it cannot be tuned; check the metric"
+            )
+    if np.all(values[ok] == 0):
+        raise ValueError(
+            f"objective {obj.spec!r} is 0 on every healthy training sample under the starting "
+            f"gains ({where}): there is nothing to lower; choose a metric the gains move"
+        )
+
+
+def _leaves(tree) -> list:
+    return [
+        {"dtype": str(np.asarray(x).dtype), "shape": list(np.shape(x)),
+         "data": np.asarray(x).reshape(-1).tolist()}
+        for x in jax.tree_util.tree_leaves(tree)
+    ]  # fmt: skip
+
+
+def _from_leaves(like, saved):
+    """``like``'s tree with the leaves of ``saved`` (``_leaves``), each checked against it."""
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    out = []
+    if len(saved) != len(leaves):
+        raise ValueError("the kept optimiser state does not fit this optimiser")
+    for x, s in zip(leaves, saved):
+        a = np.asarray(s["data"], dtype=s["dtype"]).reshape(s["shape"])
+        if a.shape != np.shape(x) or a.dtype != np.asarray(x).dtype:
+            raise ValueError("the kept optimiser state does not fit this optimiser")
+        out.append(jnp.asarray(a))
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, steps, fresh,
           surrogate, schedule, eval_every, val_history, baseline, baseline_sigma,
-          baseline_rollouts, metrics, train_metrics, devices, progress):  # fmt: skip
+          baseline_rollouts, metrics, train_metrics, devices, progress, selection="fewest-failures",
+          keep=None, state=None):  # fmt: skip
+    """The tuning. ``keep(state)``: called with the JSON state after the start's score and each
+    finished step (``tune`` writes it to DIR/tune_state.json); ``state``: such a state to
+    continue from."""
     key = seed_key(seed)
     dtype = state_dtype(sc.x0)
     # The paper's gains as every other gain set is held (concrete, strongly typed arrays; θ = 0
@@ -982,9 +1261,9 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
     base = core.gains
     place = _placement(n_train, devices)
     train_idx = np.arange(n_val, n_val + n_train)
-    theta0 = jnp.zeros(space.size, dtype)  # θ = 0: the paper's gains, exactly
-    one = jnp.ones(len(obj.terms), dtype)
-    timings = {}
+    theta0 = np.zeros(space.size, dtype)  # θ = 0: the paper's gains, exactly
+    weights = np.asarray([w for _, w in obj.terms])
+    # The heavy programs see `obj` (its terms); the penalty, fixed below, only `judge`
     common = dict(sampler=sampler, obj=obj, space=space, metrics=train_metrics)
 
     def put(idx):
@@ -998,56 +1277,157 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         )  # fmt: skip
         return np.asarray(v), np.asarray(fail), np.asarray(terms)
 
-    def objective_of(v, fail):
-        return float(obj.reduce(jnp.asarray(v), jnp.asarray(fail >= 0)))
-
-    # The paper's gains on the training batch: the scales of the terms and the first candidate.
     t0 = time.perf_counter()
-    _, fail0, terms0 = score(theta0, train_idx, one)
-    ok0 = fail0 < 0
-    scales = np.abs(terms0[ok0]).mean(axis=0) if ok0.any() else np.ones(len(obj.terms))
-    scales = np.where(np.isfinite(scales) & (scales > 0), scales, 1.0)
+    if state is None:
+        # The paper's gains on the training batch: the scales of the terms, the failure penalty
+        # (fixed here for every candidate) and the first candidate.
+        _, fail0, terms0 = score(theta0, train_idx, jnp.ones(len(obj.terms), dtype))
+        ok0 = fail0 < 0
+        with np.errstate(invalid="ignore"):
+            scales = np.abs(terms0[ok0]).mean(axis=0) if ok0.any() else np.ones(len(obj.terms))
+        scales = np.where(np.isfinite(scales) & (scales > 0), scales, 1.0)
+        values0 = terms0 @ (weights / scales)
+        _check_start(obj, values0, terms0, fail0, train_idx, seed)
+        judge = obj.fixed(values0, ~ok0)
+        J0 = float(judge.reduce(jnp.asarray(values0), jnp.asarray(~ok0)))
+        st = {
+            "format": STATE_FORMAT, "step": 0, "scales": scales.tolist(),
+            "penalty": judge.failure, "reference": judge.reference,
+            "theta": theta0.tolist(), "opt_state": None, "pending": None,
+            "rollouts": n_train, "timings": {"paper_train_score": time.perf_counter() - t0,
+                                             "tuning": 0.0, "gradient_steps": 0.0},
+            "hist": {"step": [], "eps": [], "train_surrogate": [], "grad_norm": [], "applied": []},
+            "evals": {"step": [0], "train_true": [J0], "train_failed": [int((~ok0).sum())],
+                      "val_true": []},
+            "best": None, "skipped": [], "backtracked": [], "stopped": None,
+            "paper_val_true": None,
+        }  # fmt: skip
+        st["best"] = {"step": 0, "objective": J0, "failed": int((~ok0).sum()),
+                      "theta": theta0.tolist()}  # fmt: skip
+    else:
+        st = state
+        judge = dataclasses.replace(obj, failure=st["penalty"], reference=st["reference"])
+    scales = np.asarray(st["scales"], np.float64)
     scales_j = jnp.asarray(scales, dtype)
-    weights = np.asarray([w for _, w in obj.terms])
-    J_paper_train = objective_of(terms0 @ (weights / scales), fail0)
-    timings["paper_train_score"] = time.perf_counter() - t0
-    rollouts = n_train
+    J_paper_train = st["evals"]["train_true"][0]
+
+    def objective_of(v, fail):
+        return float(judge.reduce(jnp.asarray(v), jnp.asarray(fail >= 0)))
 
     def val_score(theta):  # the Monte-Carlo path: the program the final validation runs
         gains = _concrete(space, np.asarray(theta, dtype), sc.gains)
-        return _validate(sc.replace(gains=gains), sampler, key, val_history, obj, scales,
+        return _validate(sc.replace(gains=gains), sampler, key, val_history, judge, scales,
                          metrics, devices)["objective"]  # fmt: skip
 
-    evals = {"step": [0], "train_true": [J_paper_train], "val_true": []}
-    paper_val_hist = None
-    if val_history:
-        paper_val_hist = val_score(theta0)
-        evals["val_true"].append(paper_val_hist)
+    def better(J, failed):
+        b = st["best"]
+        if not math.isfinite(J):
+            return False
+        if selection == "objective":
+            return J < b["objective"]
+        return (failed, J) < (b["failed"], b["objective"])
+
+    def save(done=None):
+        """Keep the state (after ``done`` finished steps: θ, the optimiser's state, the step
+        not yet checked)."""
+        if done is not None:
+            st["step"] = done
+            st["theta"] = np.asarray(theta).tolist()
+            st["opt_state"] = _leaves(opt_state)
+            st["pending"] = (
+                None if pending is None
+                else {"theta": pending[0].tolist(), "update": pending[1].tolist()}
+            )  # fmt: skip
+        st["timings"]["tuning"] += time.perf_counter() - clock[0]
+        clock[0] = time.perf_counter()
+        if keep is not None:
+            keep(_jsonable(st))
+
+    clock = [t0]
+    if state is None:
+        if val_history:
+            st["paper_val_true"] = val_score(theta0)
+            st["evals"]["val_true"].append(st["paper_val_true"])
+        save()
+    paper_val_hist = st["paper_val_true"]
     _say(progress, f"tune {sc.name}/{sc.controller.name}: {space.size} gains, {obj.spec}, "
                    f"{n_train} training samples, {steps} steps; paper's gains: training "
-                   f"objective {J_paper_train:.4g}")  # fmt: skip
-    opt_state = optimizer.init(theta0)
-    apply = jax.jit(
-        lambda g, st, th: (lambda u, s: (optax.apply_updates(th, u), s))(
-            *optimizer.update(g, st, th)
-        )
-    )
-    theta = theta0
-    best = (J_paper_train, 0, np.asarray(theta0))
-    hist = {"step": [], "eps": [], "train_surrogate": [], "grad_norm": [], "applied": []}
-    skipped = []
-    t_grad = 0.0
-    for k in range(steps):
-        idx = train_idx if not fresh else np.arange(n_val + k * n_train, n_val + (k + 1) * n_train)
+                   f"objective {J_paper_train:.4g}, {st['evals']['train_failed'][0]} of {n_train} "
+                   f"diverge; {judge.penalty.penalty_text()}")  # fmt: skip
+    init = optimizer.init(jnp.asarray(theta0))
+    opt_state = init if st["opt_state"] is None else _from_leaves(init, st["opt_state"])
+    update = jax.jit(optimizer.update)
+    theta = np.asarray(st["theta"], dtype)
+    pending = None  # (θ before, update) of the step just applied, until a rollout checks it
+    if st["pending"] is not None:
+        pending = tuple(np.asarray(st["pending"][k], dtype) for k in ("theta", "update"))
+    hist, evals = st["hist"], st["evals"]
+
+    def grad_eval(th, k, idx):
         t1 = time.perf_counter()
         v, fail, _, g = _value_and_grads(
-            core, key=key, theta=theta, base=base, eps=jnp.asarray(schedule[k], dtype),
+            core, key=key, theta=jnp.asarray(th), base=base, eps=jnp.asarray(schedule[k], dtype),
             scales=scales_j, idx=put(idx), surrogate=surrogate, **common,
         )  # fmt: skip
-        J, grad, ok, bad = _combine(obj, v, fail, g)
+        st["rollouts"] += n_train
+        st["timings"]["gradient_steps"] += time.perf_counter() - t1
+        return v, fail, g
+
+    def true_eval(th):
+        vt, ft, _ = score(th, train_idx, scales_j)
+        st["rollouts"] += n_train
+        return vt, ft
+
+    def backtrack(step, evaluate):
+        """The step just applied made every training sample diverge: retried at 1/2, 1/4, …
+        of it; (θ, evaluate(θ)) of the first that keeps one, or (None, None)."""
+        before, upd = pending
+        for j in range(1, MAX_HALVINGS + 1):
+            th = (before + upd * np.asarray(0.5**j, dtype)).astype(dtype)
+            out = evaluate(th)
+            if not np.all(np.asarray(out[1]) >= 0):
+                st["backtracked"].append({"step": step, "halvings": j, "scale": 0.5**j})
+                _say(progress, f"  step {step}: every training sample diverged after it; "
+                               f"retried at 1/{2**j} of it")  # fmt: skip
+                return th, out
+        st["backtracked"].append({"step": step, "halvings": MAX_HALVINGS, "scale": 0.0})
+        st["stopped"] = {
+            "step": step,
+            "reason": f"every training sample diverged after step {step}, even at "
+            f"1/{2**MAX_HALVINGS} of it: the step is rejected and the tuning stops at the gains "
+            "before it",
+        }
+        _say(progress, f"  step {step}: {st['stopped']['reason']}")
+        return None, None
+
+    def select(step, th, vt, ft, line):
+        J_true = objective_of(vt, ft)
+        failed = int((np.asarray(ft) >= 0).sum())
+        evals["step"].append(step)
+        evals["train_true"].append(J_true)
+        evals["train_failed"].append(failed)
+        line += f"true controller: training {J_true:.4g} ({failed} of {n_train} diverge)"
+        if val_history:
+            evals["val_true"].append(val_score(th))
+            line += f", validation {evals['val_true'][-1]:.4g} (paper {paper_val_hist:.4g})"
+        _say(progress, line)
+        if better(J_true, failed):
+            st["best"] = {"step": step, "objective": J_true, "failed": failed,
+                          "theta": np.asarray(th).tolist()}  # fmt: skip
+
+    for k in range(steps if st["stopped"] else st["step"], steps):
+        idx = train_idx if not fresh else np.arange(n_val + k * n_train, n_val + (k + 1) * n_train)
+        v, fail, g = grad_eval(theta, k, idx)
+        if pending is not None and np.all(np.asarray(fail) >= 0):
+            th, out = backtrack(k, partial(grad_eval, k=k, idx=idx))
+            if th is None:  # θ stays the gains before the rejected step
+                theta, pending = pending[0], None
+                save(k)
+                break
+            theta, (v, fail, g) = th, out
+        pending = None
+        J, grad, ok, bad = _combine(judge, v, fail, g)
         J, ok, bad = float(J), bool(ok), int(bad)
-        t_grad += time.perf_counter() - t1
-        rollouts += n_train
         gnorm = float(jnp.linalg.norm(grad))
         hist["step"].append(k + 1)
         hist["eps"].append(float(schedule[k]))
@@ -1055,10 +1435,9 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         hist["grad_norm"].append(gnorm if ok else float("nan"))
         hist["applied"].append(ok)
         if ok:
-            theta, opt_state = apply(grad, opt_state, theta)
-            # θ back on the host: every call then sees the same (uncommitted) placement and
-            # reuses its compiled program (a committed θ would compile each one again)
-            theta = jnp.asarray(np.asarray(theta))
+            upd, opt_state = update(grad, opt_state, jnp.asarray(theta))
+            pending = (theta, np.asarray(upd, dtype))
+            theta = (theta + pending[1]).astype(dtype)
         else:
             reason = (
                 "objective is not finite"
@@ -1067,26 +1446,26 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
                 if bad
                 else "gradient is not finite"
             )
-            skipped.append({"step": k + 1, "reason": reason})
+            st["skipped"].append({"step": k + 1, "reason": reason})
             _say(progress, f"  step {k + 1}: skipped ({reason})")
         if (k + 1) % eval_every == 0 or k + 1 == steps:
-            vt, ft, _ = score(theta, train_idx, scales_j)
-            rollouts += n_train
-            J_true = objective_of(vt, ft)
-            evals["step"].append(k + 1)
-            evals["train_true"].append(J_true)
-            line = (f"  step {k + 1}/{steps}: ε {schedule[k]:.3g}, surrogate {J:.4g}, "
-                    f"true controller: training {J_true:.4g}")  # fmt: skip
-            if val_history:
-                evals["val_true"].append(val_score(theta))
-                line += f", validation {evals['val_true'][-1]:.4g} (paper {paper_val_hist:.4g})"
-            _say(progress, line)
-            if math.isfinite(J_true) and J_true < best[0]:
-                best = (J_true, k + 1, np.asarray(theta))
-    timings["tuning"] = time.perf_counter() - t0
-    timings["gradient_steps"] = t_grad
-    theta_best = best[2]
-    gains_tuned = _concrete(space, np.asarray(theta_best, dtype), sc.gains)
+            vt, ft = true_eval(theta)
+            label = k + 1
+            if k + 1 == steps and pending is not None and np.all(ft >= 0):
+                th, out = backtrack(k + 1, true_eval)  # the last step: checked by its score
+                if th is None:
+                    theta, label = pending[0], k
+                    vt, ft = true_eval(theta)
+                else:
+                    theta, (vt, ft) = th, out
+                pending = None
+            select(label, theta, vt, ft, f"  step {label}/{steps}: ε {schedule[k]:.3g}, "
+                                         f"surrogate {J:.4g}, ")  # fmt: skip
+        save(k + 1)
+    rollouts = st["rollouts"]
+    timings = dict(st["timings"])
+    theta_best = np.asarray(st["best"]["theta"], dtype)
+    gains_tuned = _concrete(space, theta_best, sc.gains)
     gains_final = _concrete(space, theta, sc.gains)
 
     # -- the gradient-free baseline at the same number of rollouts -----------------------------
@@ -1095,15 +1474,21 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         t2 = time.perf_counter()
         # the tuner's rollouts (or baseline_rollouts), the paper's score included
         budget = ((baseline_rollouts or rollouts) - n_train) // n_train
+        seen = [(J_paper_train, evals["train_failed"][0], np.asarray(theta0, np.float64))]
 
         def f(X):
-            return [objective_of(*score(x, train_idx, scales_j)[:2]) for x in X]
+            out = []
+            for x in X:
+                v, fail, _ = score(x, train_idx, scales_j)
+                seen.append((objective_of(v, fail), int((fail >= 0).sum()), np.asarray(x)))
+                out.append(seen[-1][0])
+            return out
 
-        x, fx, bhist, gens = cma_es(
-            f, np.asarray(theta0, np.float64), baseline_sigma, budget, seed=seed
-        )
-        if not fx < J_paper_train:
-            x, fx = np.asarray(theta0, np.float64), J_paper_train
+        _, _, bhist, gens = cma_es(f, np.asarray(theta0, np.float64), baseline_sigma, budget,
+                                   seed=seed)  # fmt: skip
+        # its pick is the tuner's rule: fewest failures first (the paper's gains on a tie)
+        rank = (lambda s: s[0]) if selection == "objective" else (lambda s: (s[1], s[0]))
+        fx, failed_x, x = min((s for s in seen if math.isfinite(s[0])), key=rank)
         gains_baseline = _concrete(space, np.asarray(x, dtype), sc.gains)
         base_info = {
             "method": f"CMA-ES from the paper's gains in θ, sigma0 = {baseline_sigma:g}, "
@@ -1112,6 +1497,7 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
             "candidates": int(budget),
             "generations": int(gens),
             "train_objective": fx,
+            "train_failed": failed_x,
             "history": [float(h) for h in bhist],
         }
         timings["baseline"] = time.perf_counter() - t2
@@ -1126,9 +1512,9 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
     for name, gains in sets.items():
         same = next((v for g, v in done if _same_gains(g, gains)), None)
         if same is None:
-            same = _validate(sc.replace(gains=gains), sampler, key, n_val, obj, scales,
+            same = _validate(sc.replace(gains=gains), sampler, key, n_val, judge, scales,
                              metrics, devices)  # fmt: skip
-            same["ci95"] = _bootstrap(obj, same["values"], seed=seed)
+            same["ci95"] = _bootstrap(judge, same["values"], seed=seed)
             done.append((gains, same))
         validation[name] = dict(same)
     timings["validation"] = time.perf_counter() - t3
@@ -1137,17 +1523,17 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
 
     paired = {
         "objective_difference": validation["tuned"]["objective"] - validation["paper"]["objective"],
-        "objective_difference_ci95": _bootstrap(obj, pa, tu, seed=seed),
+        "objective_difference_ci95": _bootstrap(judge, pa, tu, seed=seed),
         "per_sample": paired_difference(tu, pa),
     }
     for name in ("final", "baseline"):
         if name in validation:
             paired[f"{name}_minus_paper_ci95"] = _bootstrap(
-                obj, pa, validation[name]["values"], seed=seed
+                judge, pa, validation[name]["values"], seed=seed
             )
     if "baseline" in validation:
         paired["tuned_minus_baseline_ci95"] = _bootstrap(
-            obj, validation["baseline"]["values"], tu, seed=seed
+            judge, validation["baseline"]["values"], tu, seed=seed
         )
     history = {**hist, "paper_train_true": J_paper_train, "paper_val_true": paper_val_hist}
     _say(progress, f"validation ({n_val} samples): paper {validation['paper']['objective']:.4g}, "
@@ -1156,7 +1542,7 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
                        if "baseline" in validation else ""))  # fmt: skip
     return TuneResult(
         scenario=sc,
-        objective=obj,
+        objective=judge,
         scales=scales,
         space=space,
         seed=seed,
@@ -1167,10 +1553,10 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         gains_paper=sc.gains,
         gains_tuned=gains_tuned,
         gains_final=gains_final,
-        selected_step=int(best[1]),
+        selected_step=int(st["best"]["step"]),
         history=history,
         evals=evals,
-        skipped=skipped,
+        skipped=st["skipped"],
         rollouts_used=int(rollouts),
         validation=validation,
         paired=paired,
@@ -1179,6 +1565,9 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         optimizer=opt_text,
         surrogate=surrogate,
         gains_baseline=gains_baseline,
+        backtracked=st["backtracked"],
+        stopped=st["stopped"],
+        selection=selection,
     )
 
 
@@ -1236,7 +1625,9 @@ def _validate(sc, sampler, key, n_val, obj, scales, metrics, devices) -> dict:
                 else None
             )
             out[f"{name}_per_sample"] = tot
+    out["failed_ci95"] = list(wilson_interval(out["failed"], n_val))
     if sc.success is not None:
         ok = ~failed & np.asarray(sc.success(res.metrics), dtype=bool)
         out["success_rate"] = float(ok.mean())
+        out["success_ci95"] = list(wilson_interval(int(ok.sum()), n_val))
     return out
