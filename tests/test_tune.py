@@ -284,3 +284,227 @@ def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("jaxsmc: error:") and match in err[0], err
+
+
+# -- issue 29: a headline that cannot hide failures, and a loop that does not take the bait ------
+TESTS = __import__("pathlib").Path(__file__).resolve().parent
+SPEED = "toy-speed"  # the toy with a per-sample speed limit: stiffer gains break it more often
+
+
+def _speed_module(folder):
+    """A user module registering the speed-limited toy, for `jaxsmc --import toy_speed`."""
+    (folder / "toy_speed.py").write_text(
+        f"import sys\nsys.path.insert(0, {str(TESTS)!r})\nimport toy\n"
+        "from jaxsmc.scenarios import register\n"
+        f"register({SPEED!r}, lambda: toy.scenario(name={SPEED!r}), toy.speed_limit_sampler, "
+        "'the toy with a speed limit')\n"
+    )
+
+
+def _speed_cli(folder, *args, **kw):
+    _speed_module(folder)
+    cmd = [sys.executable, "-m", "jaxsmc", "--import", "toy_speed", "tune", SPEED, *args]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=folder, timeout=600, **kw)
+
+
+def test_cli_a_tuning_that_diverges_more_is_a_regression_with_failures_in_the_headline(tmp_path):
+    """The step the tuner selects keeps every training sample healthy but diverges on 11 of 64
+    validation samples against the start's 4. Priced against each candidate's own worst healthy
+    value, the tuned CVaR95 read 23 % lower; now every failure costs the same fixed penalty (the
+    start's), the headline shows each gain set's divergence and success rate with its interval,
+    and the tuning is reported as a regression, not an improvement."""
+    r = _speed_cli(tmp_path, "--samples", "16", "--val-samples", "64", "--steps", "2",
+                   "--lr", "0.5", "--eval-every", "1", "--out", "out")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    val = res["validation"]
+    assert val["tuned"]["failed"] > val["paper"]["failed"]  # the construction: more failures
+    assert res["improvement_pct"] is None and "diverge on 11 of 64" in res["regression"]
+    line = next(s for s in r.stdout.splitlines() if "tuned − paper" in s)
+    assert "REGRESSION, not an improvement" in line and "lower" not in r.stdout
+    # the worst 4 of 64 are failures for both: both CVaRs are the one fixed penalty
+    penalty = res["failure_penalty"]
+    assert "starting gains' training batch" in penalty["reference"]
+    for name in ("paper", "tuned"):
+        assert val[name]["objective"] == pytest.approx(penalty["value"], rel=1e-6)
+    for name in ("paper", "tuned", "baseline"):
+        row = next(s for s in r.stdout.splitlines() if s.startswith(f"  {name} "))
+        k = val[name]["failed"]
+        lo, hi = (100 * x for x in val[name]["failed_ci95"])
+        assert f"diverged {k}/64" in row and f"(Wilson 95 % [{lo:.1f}, {hi:.1f}] %)" in row, row
+        assert "success" in row
+    assert res["headline"] == r.stdout.splitlines()[: len(res["headline"])]
+
+
+def test_selection_never_trades_healthy_samples_for_failures_unless_asked():
+    """A stated failure penalty (0.5) below a healthy sample's mean value (1) makes divergence
+    pay on the objective: the objective alone picks an iterate (and a baseline) with more
+    training failures; the default rule picks the fewest, then the lowest objective."""
+    sc = toy.scenario(t_final=1.0)
+    obj = T.tune_objective("mean:iae", failure=0.5)
+    kw = dict(n_train=8, n_val=8, steps=6, sampler=toy.speed_limit_sampler, objective=obj,
+              learning_rate=0.5, eval_every=1, val_history=0)  # fmt: skip
+    safe = js.tune(sc, **kw)
+    asked = js.tune(sc, selection="objective", **kw)
+    ev = safe.evals  # the same iterates, scored on the training batch
+    assert asked.evals == ev and max(ev["train_failed"]) > ev["train_failed"][0]
+    safe_at, asked_at = ev["step"].index(safe.selected_step), ev["step"].index(asked.selected_step)
+    assert ev["train_failed"][safe_at] == min(ev["train_failed"])
+    assert ev["train_true"][asked_at] == min(ev["train_true"]) < ev["train_true"][safe_at]
+    assert ev["train_failed"][asked_at] > ev["train_failed"][safe_at]  # the trade it was asked for
+    assert asked.baseline["train_failed"] > safe.baseline["train_failed"]  # the baseline's too
+    assert safe.baseline["train_failed"] <= ev["train_failed"][0]
+    assert asked.regression and np.isnan(asked.improvement_pct)  # and it says so
+    assert not safe.regression
+    assert "the lowest objective)" in asked.headline()
+
+
+def _toy_600():
+    return toy.scenario(name="toy-600", gains=toy.ToyGains(c=600.0))
+
+
+def test_all_diverged_start_refused_and_an_all_diverging_step_backtracked(capsys):
+    """c = 600 diverges on every sample: refused in one line after the start's score, before
+    the loop. lr = 6 on the speed-limited toy: Adam's first step breaks the limit on all 8
+    training samples; it is halved until one holds (found by the next step's gradient rollouts,
+    for the last step by its selection score) and the history and headline say so."""
+    from jaxsmc.cli import main
+
+    sc = toy.scenario(t_final=1.0)
+    start = r"every training sample diverges under the starting gains: 8 of 8 \(training samples"
+    with pytest.raises(ValueError, match=start + r" \[8, 16\) of seed 0"):
+        js.tune(sc.replace(gains=sc.gains.replace(c=600.0)), n_train=8, n_val=8, steps=1,
+                sampler=toy.sampler)  # fmt: skip
+    res = js.tune(sc, n_train=8, n_val=8, steps=2, sampler=toy.speed_limit_sampler,
+                  objective="mean:iae", learning_rate=6.0, eval_every=1, baseline=None,
+                  val_history=0)  # fmt: skip
+    assert [(b["step"], b["halvings"]) for b in res.backtracked] == [(1, 1), (2, 2)]
+    assert res.history["applied"] == [True, True] and res.stopped is None
+    assert "step 1: every training sample diverged after it; retried at 1/2 of it" in (
+        res.headline()
+    )
+    assert res.summary()["backtracked_steps"] == res.backtracked
+    final = js.monte_carlo(res.scenario_with("final"), n=16, sampler=toy.speed_limit_sampler,
+                           progress=False)  # fmt: skip
+    assert not final.failed[8:].all()  # the final gains keep a training sample
+    # the command line: one line, exit 2
+    js.scenarios.register("toy-600", _toy_600, toy.sampler, "the toy at c = 600: diverges")
+    assert main(["tune", "toy-600", "--samples", "4", "--val-samples", "4", "--steps", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "every training sample diverges under the starting gains" in err[0]
+
+
+def _zero(m):
+    return 0.0 * jnp.sum(m["iae"])
+
+
+def _nan(m):
+    return jnp.sum(m["iae"]) * jnp.nan
+
+
+def test_objectives_the_run_cannot_see_are_refused(capsys):
+    """A weight float32 turns into 0 (1e-50), or that cannot move a sum beside another (1e-9 next
+    to 1), is refused naming it before any rollout; an objective that is 0, or a term that is not
+    finite, on every healthy training sample at the start is refused (not "nan % lower")."""
+    from jaxsmc.cli import main
+
+    sc = _toy()
+    kw = dict(n_train=4, n_val=4, steps=1, sampler=toy.sampler)
+    for spec, match in (
+        ("mean:1e-50*iae", "objective weight 1e-50 of iae is outside what a float32 run carries"),
+        ("mean:1e+30*iae", "objective weight 1e+30 of iae is outside"),
+        ("mean:iae+1e-9*tv_rate", "objective weight 1e-09 of tv_rate is below float32's resolu"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(match)):
+            js.tune(sc, objective=spec, **kw)
+    assert main(["tune", "flexarm-tracking", "--objective", "cvar95:1e-50*iae"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "objective weight 1e-50 of iae" in err[0], err
+    with pytest.raises(ValueError, match="is 0 on every healthy training sample"):
+        js.tune(sc, objective=Objective(fn=_zero), **kw)
+    with pytest.raises(ValueError, match="objective term _nan is not finite on any healthy"):
+        js.tune(sc, objective=Objective(fn=_nan), **kw)
+
+
+def test_an_interrupted_tuning_keeps_its_steps_and_resumes_to_the_same_result(tmp_path):
+    """Ctrl-C after step 2 of 4 (a progress callback raising KeyboardInterrupt, as SIGINT does):
+    TuneInterrupted says what is kept; DIR/tune_state.json holds the finished steps; the same
+    call with resume=True gives the uninterrupted result exactly; another tuning in that folder,
+    or a plain rerun, is refused."""
+    sc = toy.scenario(t_final=1.0)
+    kw = dict(n_train=8, n_val=8, steps=4, sampler=toy.speed_limit_sampler, objective="mean:iae",
+              learning_rate=0.5, eval_every=1, baseline="cma")  # fmt: skip
+    whole = js.tune(sc, **kw)
+
+    def ctrl_c(line):
+        if line.startswith("  step 2/"):  # said once step 2 is kept
+            raise KeyboardInterrupt
+
+    out = tmp_path / "t"
+    with pytest.raises(T.TuneInterrupted, match=r"2 of 4 steps finished and are kept in .*"
+                                                r"tune_state.json; rerun .* --resume"):  # fmt: skip
+        js.tune(sc, out=out, progress=ctrl_c, **kw)
+    assert json.loads((out / T.STATE).read_text())["step"] == 2
+    assert not (out / "results.json").exists()
+    with pytest.raises(ValueError, match="holds an interrupted tuning .2 steps finished.; pass "
+                                         "--resume"):  # fmt: skip
+        js.tune(sc, out=out, **kw)
+    with pytest.raises(ValueError, match=r"another tuning \(differs in: .*tuning.steps \(4 th"):
+        js.tune(sc, out=out, resume=True, **{**kw, "steps": 5})
+    res = js.tune(sc, out=out, resume=True, **kw)
+    assert res.gains_tuned == whole.gains_tuned and res.gains_final == whole.gains_final
+    assert res.evals == whole.evals and res.history == whole.history
+    assert res.rollouts_used == whole.rollouts_used and res.baseline == whole.baseline
+    assert not (out / T.STATE).exists() and (out / "gains.json").exists()
+    with pytest.raises(ValueError, match="holds no interrupted tuning"):
+        js.tune(sc, out=tmp_path / "empty", resume=True, **kw)
+
+
+def test_nested_gains_say_what_they_are():
+    """A cascade's gains live in nested gains objects, which the tuner does not reach: the
+    refusal names them, their fields and what can be done."""
+    g = js.scenarios.get("rlv-case1").gains
+    with pytest.raises(ValueError) as err:
+        T.gain_space(g)
+    msg = str(err.value)
+    assert "nested in outer (GuidanceGains: k_scale" in msg and "inner (AttitudeGains: c" in msg
+    assert "--set gains.outer.k_scale=V" in msg
+
+
+@pytest.mark.slow
+def test_cli_ctrl_c_during_tune_exits_130_keeps_its_steps_and_resumes(tmp_path):
+    """SIGINT after step 2 of 6: exit 130 with tune's own line (no "finished chunks", which tune
+    has none of), the finished steps on disk, and `--resume` ends where the uninterrupted
+    command ends, gains bit for bit."""
+    import signal
+
+    _speed_module(tmp_path)
+    cmd = [sys.executable, "-m", "jaxsmc", "--import", "toy_speed", "tune", SPEED, "--set",
+           "t_final=1", "--samples", "8", "--val-samples", "8", "--steps", "6", "--lr", "0.5",
+           "--objective", "mean:iae", "--eval-every", "1", "--out"]  # fmt: skip
+    p = subprocess.Popen([*cmd, "cut"], cwd=tmp_path, text=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)  # fmt: skip
+    seen = []
+    for line in p.stderr:
+        seen.append(line)
+        if line.startswith("  step 2/6"):
+            p.send_signal(signal.SIGINT)
+            break
+    _, err = p.communicate(timeout=600)
+    err = "".join(seen) + err
+    assert p.returncode == 130, err[-3000:]
+    last = err.strip().splitlines()[-1]
+    assert re.fullmatch(r"jaxsmc: interrupted; [2-6] of 6 steps finished and are kept in "
+                        r"cut/tune_state.json; rerun the same command with --resume to "
+                        r"continue", last), last  # fmt: skip
+    assert "chunks" not in err
+    kept = json.loads((tmp_path / "cut" / "tune_state.json").read_text())
+    assert kept["step"] >= 2 and not (tmp_path / "cut" / "results.json").exists()
+    for out, extra in (("cut", ["--resume"]), ("whole", [])):
+        r = subprocess.run([*cmd, out, *extra], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=600)  # fmt: skip
+        assert r.returncode == 0, r.stderr[-3000:]
+    cut, whole = (json.loads((tmp_path / d / "gains.json").read_text()) for d in ("cut", "whole"))
+    assert cut["gains"] == whole["gains"]
+    cut, whole = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("cut", "whole"))
+    assert cut["evaluations"] == whole["evaluations"] and cut["history"] == whole["history"]

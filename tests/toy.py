@@ -18,6 +18,7 @@ class ToyParams:
     a: float = 0.0
     d: float = 0.2
     w: float = 3.0
+    vmax: float = 50.0  # a speed limit |x2| < vmax (a failure past it)
 
     def validate(self):
         check_positive("params.m", self.m)
@@ -44,7 +45,7 @@ def error(x, ref, p):
 
 
 def within_bounds(x, p):
-    return jnp.all(jnp.abs(x) < 50.0)
+    return jnp.all(jnp.abs(x) < 50.0) & (jnp.abs(x[1]) < p.vmax)
 
 
 PLANT = Plant(
@@ -102,6 +103,14 @@ def sampler(key, sc):
         d=jax.random.uniform(k2, minval=-0.5, maxval=0.5),
     )
     return sc.replace(params=p)
+
+
+def speed_limit_sampler(key, sc):
+    """Like ``sampler``, with a speed limit drawn in [0.4, 2.4]: stiffer gains track better on
+    the samples they keep and break the limit on more of them (the default gains on ~1 in 10)."""
+    k1, k2 = jax.random.split(key)
+    sc = sampler(k1, sc)
+    return sc.replace(params=sc.params.replace(vmax=jax.random.uniform(k2, minval=0.4, maxval=2.4)))
 
 
 def unstable_sampler(key, sc):

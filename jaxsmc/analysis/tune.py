@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import math
 import re
@@ -391,6 +392,30 @@ def _numeric_fields(gains) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+def _no_numeric_gains(gains) -> str:
+    """Why ``gains`` has nothing to tune, and what can be done: the gains of a cascade live in
+    nested gains objects, which the tuner does not reach."""
+    cls = type(gains).__name__
+    nested = [
+        (f.name, getattr(gains, f.name))
+        for f in dataclasses.fields(gains)
+        if dataclasses.is_dataclass(getattr(gains, f.name)) and f.name != "switching"
+    ]
+    if not nested:
+        return f"{cls} has no numeric gains to tune"
+    parts = [
+        f"{name} ({type(g).__name__}: {', '.join(n for n, _ in _numeric_fields(g)) or 'none'})"
+        for name, g in nested
+    ]
+    name, g = next(((n, g) for n, g in nested if _numeric_fields(g)), nested[0])
+    example = f"gains.{name}.{_numeric_fields(g)[0][0]}" if _numeric_fields(g) else f"gains.{name}"
+    return (
+        f"{cls} has no numeric gains of its own: they are nested in {'; '.join(parts)}, and the "
+        "tuner tunes only a gains object's own numeric fields; set nested gains by hand "
+        f"(--set {example}=V) and compare them with jaxsmc montecarlo"
+    )
+
+
 def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
     """The ``GainSpace`` of ``gains``: every numeric field but those named in ``frozen`` (a field
     or one entry, ``"lam[2]"``), ``DEFAULT_FROZEN`` (unless given bounds) and a field with an entry
@@ -400,7 +425,7 @@ def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
     fields = _numeric_fields(gains)
     table = dict(fields)
     if not fields:
-        raise ValueError(f"{type(gains).__name__} has no numeric gains to tune")
+        raise ValueError(_no_numeric_gains(gains))
     cls = type(gains).__name__
 
     def parse(name, what):
@@ -1044,7 +1069,8 @@ def tune(
             n_train=n_train, n_val=n_val, steps=steps, fresh=fresh, eval_every=eval_every,
             val_history=val_history, baseline=baseline, baseline_sigma=baseline_sigma,
             baseline_rollouts=baseline_rollouts, optimizer=opt_text, surrogate=surrogate,
-            schedule=schedule, tuned=space.names, frozen=space.frozen, low=space.low,
+            eps_schedule=hashlib.sha256(np.asarray(schedule).tobytes()).hexdigest()[:16],
+            tuned=space.names, frozen=space.frozen, low=space.low,
             high=space.high, selection=selection,
         )  # fmt: skip
         n_study = n_val + n_train * (steps if fresh else 1)
@@ -1184,9 +1210,8 @@ def _result_folder(out, plan, resume):
                 )
             have = state.pop("plan", {})
             if have != plan:
-                diff = []
-                for part in ("study", "tuning"):
-                    diff += _differences(have.get(part, {}), plan[part])
+                diff = _differences(have.get("study", {}), plan["study"])
+                diff += _differences({"tuning": have.get("tuning")}, {"tuning": plan["tuning"]})
                 raise ResultsFolderError(
                     f"{out} holds another tuning (differs in: {'; '.join(diff) or 'settings'}); "
                     "use another --out"
@@ -1263,8 +1288,10 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
     train_idx = np.arange(n_val, n_val + n_train)
     theta0 = np.zeros(space.size, dtype)  # θ = 0: the paper's gains, exactly
     weights = np.asarray([w for _, w in obj.terms])
-    # The heavy programs see `obj` (its terms); the penalty, fixed below, only `judge`
-    common = dict(sampler=sampler, obj=obj, space=space, metrics=train_metrics)
+    # The rollout programs see the terms alone (one compile whatever the penalty); the penalty,
+    # fixed below, only `judge`
+    terms = dataclasses.replace(obj, failure="worst", factor=10.0, floor=1e6, reference="")
+    common = dict(sampler=sampler, obj=terms, space=space, metrics=train_metrics)
 
     def put(idx):
         return jax.device_put(jnp.asarray(idx, jnp.int32), place)
@@ -1401,6 +1428,7 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         return None, None
 
     def select(step, th, vt, ft, line):
+        """Score θ as a candidate; returns the progress line (said once the step is kept)."""
         J_true = objective_of(vt, ft)
         failed = int((np.asarray(ft) >= 0).sum())
         evals["step"].append(step)
@@ -1410,10 +1438,10 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
         if val_history:
             evals["val_true"].append(val_score(th))
             line += f", validation {evals['val_true'][-1]:.4g} (paper {paper_val_hist:.4g})"
-        _say(progress, line)
         if better(J_true, failed):
             st["best"] = {"step": step, "objective": J_true, "failed": failed,
                           "theta": np.asarray(th).tolist()}  # fmt: skip
+        return line
 
     for k in range(steps if st["stopped"] else st["step"], steps):
         idx = train_idx if not fresh else np.arange(n_val + k * n_train, n_val + (k + 1) * n_train)
@@ -1448,6 +1476,7 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
             )
             st["skipped"].append({"step": k + 1, "reason": reason})
             _say(progress, f"  step {k + 1}: skipped ({reason})")
+        line = None
         if (k + 1) % eval_every == 0 or k + 1 == steps:
             vt, ft = true_eval(theta)
             label = k + 1
@@ -1459,9 +1488,11 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
                 else:
                     theta, (vt, ft) = th, out
                 pending = None
-            select(label, theta, vt, ft, f"  step {label}/{steps}: ε {schedule[k]:.3g}, "
-                                         f"surrogate {J:.4g}, ")  # fmt: skip
+            line = select(label, theta, vt, ft, f"  step {label}/{steps}: ε {schedule[k]:.3g}, "
+                                                f"surrogate {J:.4g}, ")  # fmt: skip
         save(k + 1)
+        if line:
+            _say(progress, line)
     rollouts = st["rollouts"]
     timings = dict(st["timings"])
     theta_best = np.asarray(st["best"]["theta"], dtype)
