@@ -78,6 +78,10 @@ def test_wheel_contents_and_version(wheel_venv):
     assert r.returncode == 0, r.stderr
     where, jax_version = r.stdout.split()
     assert Path(where).is_relative_to(venv) and jax_version == _locked("jax")
+    r = _run(["jaxsmc", "list"], work, env)
+    assert r.returncode == 0, r.stderr
+    for name in ("lv-multi-fault", "hsv-case1", "rlv-case1", "flexarm-regulation"):
+        assert name in r.stdout
 
 
 @pytest.mark.parametrize(
@@ -94,7 +98,7 @@ def test_wheel_simulates_each_system(wheel_venv, scenario, t_final):
     assert r.returncode == 0, r.stderr[-3000:]
     data = json.loads(out.read_text())
     assert data["scenario"] == scenario and data["fail_step"] == -1  # -1: never failed
-    assert abs(data["t"][-1] - t_final) < 1e-9
+    assert abs(data["t"][-1] - t_final) <= 1e-6 * t_final  # the whole horizon (float32 time)
 
 
 def test_wheel_montecarlo_records_locked_versions(wheel_venv):
@@ -107,7 +111,7 @@ def test_wheel_montecarlo_records_locked_versions(wheel_venv):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     (manifest,) = out.rglob("manifest.json")
-    recorded = json.loads(manifest.read_text())["versions"]
+    recorded = json.loads(manifest.read_text())["study"]["versions"]
     for name in ("jax", "jaxlib", "numpy", "optax"):
         assert recorded[name] == _locked(name), name
 
