@@ -20,6 +20,34 @@ def test_normal_quantile():
         assert stats.normal_quantile(p) == pytest.approx(sps.norm.ppf(p), abs=1e-9)
 
 
+def test_t_quantile_matches_scipy():
+    for df in (1, 2, 3, 4, 7, 30, 1000, 10_000):
+        for p in (0.6, 0.9, 0.975, 0.995, 0.9995, 1e-6, 0.025):
+            assert stats.t_quantile(p, df) == pytest.approx(sps.t.ppf(p, df), rel=1e-9)
+    assert stats.t_quantile(0.5, 3) == 0.0
+    with pytest.raises(ValueError, match="degrees of freedom must be > 0"):
+        stats.t_quantile(0.9, 0)
+
+
+def test_paired_interval_at_small_n_is_the_t_interval():
+    """Four pairs: the interval on 3 degrees of freedom (t = 3.18), not the normal one (1.96),
+    which covers the true difference only about 82 % of the time there."""
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(1.0, 1.0, 4), rng.normal(0.0, 1.0, 4)
+    d = stats.paired_difference(a, b)
+    ref = sps.ttest_rel(a, b).confidence_interval(0.95)
+    np.testing.assert_allclose(d["ci"], [ref.low, ref.high], rtol=1e-9)
+    assert d["method"] == "Student t, 3 degrees of freedom"
+    assert d["t"] == pytest.approx(sps.ttest_rel(a, b).statistic, rel=1e-12)
+    covered = 0
+    for _ in range(2000):
+        x = rng.normal(0.0, 1.0, 4)
+        lo, hi = stats.paired_difference(x, np.zeros(4))["ci"]
+        covered += lo <= 0.0 <= hi
+    assert 0.93 <= covered / 2000 <= 0.97
+    assert stats.paired_difference([1.0], [0.0])["ci"] == [-np.inf, np.inf]
+
+
 def test_paired_interval_covers_true_difference():
     """Coverage on a synthetic case with a known difference: a shared, large sample-to-sample
     term plus small independent noise. The paired interval covers 0.1 about 95 % of the time and
@@ -39,8 +67,8 @@ def test_paired_interval_covers_true_difference():
     assert np.mean(widths) < 0.1 * np.mean(unpaired)
     # every difference the same: z is 0 for none, and carries the difference's sign otherwise
     same = np.ones(5)
-    assert stats.paired_difference(same, same)["z"] == 0.0
-    assert stats.paired_difference(same, same + 0.5)["z"] == -np.inf
+    assert stats.paired_difference(same, same)["t"] == 0.0
+    assert stats.paired_difference(same, same + 0.5)["t"] == -np.inf
 
 
 def test_cvar_bootstrap_and_sample_size():
@@ -51,7 +79,13 @@ def test_cvar_bootstrap_and_sample_size():
     n = stats.samples_for_proportion(0.02, p=0.95)
     lo, hi = stats.wilson_interval(round(0.95 * n), n)
     assert hi - lo == pytest.approx(0.02, rel=0.05)
-    assert stats.samples_for_mean(0.1, std=1.0) == int(np.ceil((2 * 1.959963984540054 / 0.1) ** 2))
+    n = stats.samples_for_mean(0.1, std=1.0)  # the smallest n whose t-interval is 0.1 wide
+    assert (
+        2 * sps.t.ppf(0.975, n - 1) / np.sqrt(n)
+        <= 0.1
+        < 2 * sps.t.ppf(0.975, n - 2) / np.sqrt(n - 1)
+    )
+    assert stats.samples_for_mean(2.0, std=1.0) == 7  # the normal n, 4, would give a 3.2 wide one
     with pytest.raises(ValueError, match="interval width must be in"):
         stats.samples_for_proportion(0.0)
 
@@ -85,3 +119,37 @@ def test_paired_proportion_interval_covers_and_never_collapses():
     a, b = rng.random(300) < 0.7, rng.random(300) < 0.6
     ab, ba = stats.paired_proportion_difference(a, b), stats.paired_proportion_difference(b, a)
     np.testing.assert_allclose(ab["ci"], [-ba["ci"][1], -ba["ci"][0]], atol=1e-12)
+
+
+@pytest.mark.slow
+def test_cli_paired_interval_at_four_samples_is_the_t_interval(tmp_path):
+    """`jaxsmc montecarlo --samples 4 --controllers a,b`: the report's paired interval is the
+    t-interval on 3 degrees of freedom of the per-sample differences, and says so."""
+    import re
+    import subprocess
+    import sys
+
+    out = tmp_path / "mc"
+    r = subprocess.run(
+        [sys.executable, "-m", "jaxsmc.cli", "montecarlo", "flexarm-tracking",
+         "--set", "t_final=0.1", "--samples", "4", "--controllers", "asosmc,smc",
+         "--out", str(out), "--quiet", "--envelope", "0"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    from jaxsmc import MonteCarloResult
+
+    iae = {
+        c: MonteCarloResult.load(out / "runs" / c / "result.npz").total("iae")
+        for c in ("asosmc", "smc")
+    }
+    d = iae["smc"] - iae["asosmc"]
+    ref = sps.ttest_1samp(d, 0.0).confidence_interval(0.95)
+    report = (out / "report.md").read_text()
+    assert "95 % t-interval" in report and "Student t on n − 1 degrees of freedom" in report
+    paired = report.split("## Paired comparison")[1]
+    row = next(line for line in paired.splitlines() if line.startswith("| smc |"))
+    lo, hi = (float(v) for v in re.search(r"\[([-+0-9.e]+), ([-+0-9.e]+)\]", row).groups())
+    np.testing.assert_allclose([lo, hi], [ref.low, ref.high], rtol=1e-3)  # 4 significant digits
+    normal = d.mean() + np.array([-1, 1]) * 1.959964 * d.std(ddof=1) / 2
+    assert not np.allclose([lo, hi], normal, rtol=0.05)  # the check above can fail

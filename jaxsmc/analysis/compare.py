@@ -23,7 +23,8 @@ class Comparison:
 
     def paired(self, metric: str = "iae", level: float = 0.95) -> dict:
         """For each controller c ≠ baseline: mean of metric(c) − metric(baseline) over the samples
-        where neither diverged, with its interval (negative: c is better)."""
+        where neither diverged, with its Student-t interval (``stats.paired_difference``; negative:
+        c is better)."""
         base = self.results[self.baseline]
         out = {}
         for name, mc in self.results.items():
@@ -45,7 +46,9 @@ class Comparison:
 
     def table(self, metric: str = "iae") -> str:
         rows = [
-            "| controller | success | mean " + metric + f" | Δ vs {self.baseline} (95 % CI) | "
+            "| controller | success | mean "
+            + metric
+            + f" | Δ vs {self.baseline} (95 % t-interval) | "
             "share of samples better |",
             "|---|---|---|---|---|",
         ]

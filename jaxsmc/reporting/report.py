@@ -501,7 +501,8 @@ def _comparison_section(results, metric: str) -> list:
         f"## Paired comparison against {first.controller}",
         "",
         f"Δ = {metric}(controller) − {metric}({first.controller}) per sample, over samples "
-        "where neither diverged; negative means better than the baseline.",
+        "where neither diverged; negative means better than the baseline. Interval: Student t "
+        "on n − 1 degrees of freedom, n those samples.",
         "",
         comp.table(metric),
     ]

@@ -3,6 +3,7 @@ differences and sample-size planning. NumPy only (host side, float64)."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -18,6 +19,7 @@ __all__ = [
     "samples_for_proportion",
     "samples_for_mean",
     "normal_quantile",
+    "t_quantile",
     "spearman",
 ]
 
@@ -132,6 +134,44 @@ def _beta_quantile(q: float, a: float, b: float) -> float:
     return 0.5 * (lo + hi)
 
 
+def _t_tail(t: float, df: float) -> float:
+    """P(T > t) for t ≥ 0, T Student-t on ``df`` degrees of freedom, from whichever incomplete
+    beta is not a difference of nearly equal numbers."""
+    y = t * t / (df + t * t)
+    if y < 0.5:
+        return 0.5 - 0.5 * _betainc(0.5, df / 2, y)
+    return 0.5 * _betainc(df / 2, 0.5, df / (df + t * t))
+
+
+def t_quantile(p: float, df: float) -> float:
+    """Student-t quantile F⁻¹(p) on ``df`` > 0 degrees of freedom: the incomplete-beta inverse
+    (bisection) refined with two Newton steps on the tail (|rel. err| < 1e-9 for df ≤ 1e4)."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"probability must be in (0, 1), got {p!r}")
+    if not df > 0:
+        raise ValueError(f"degrees of freedom must be > 0, got {df!r}")
+    q = min(p, 1.0 - p)  # the tail beyond |t|
+    if q == 0.5:
+        return 0.0
+    if q < 0.25:  # P(|T| > t) = I_{df/(df+t²)}(df/2, 1/2)
+        x = _beta_quantile(2 * q, df / 2, 0.5)
+        t = math.sqrt(df * (1 - x) / x)
+    else:  # near the centre: P(|T| < t) = I_{t²/(df+t²)}(1/2, df/2)
+        y = _beta_quantile(1 - 2 * q, 0.5, df / 2)
+        t = math.sqrt(df * y / (1 - y))
+    log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+    for _ in range(2):
+        pdf = math.exp(log_c - (df + 1) / 2 * math.log1p(t * t / df))
+        t += (_t_tail(t, df) - q) / pdf
+    return t if p > 0.5 else -t
+
+
+@functools.lru_cache(maxsize=256)  # one quantile per (level, n): comparisons ask it per metric
+def _t(level: float, df: float) -> float:
+    _z(level)  # checks the level
+    return t_quantile(0.5 + level / 2, df)
+
+
 def clopper_pearson_interval(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Exact (Clopper-Pearson) interval from the beta quantiles; conservative by construction."""
     if n <= 0:
@@ -170,24 +210,26 @@ def bootstrap_percentile(
 
 
 def paired_difference(a, b, level: float = 0.95) -> dict:
-    """Mean of a − b over paired samples with a t-type (normal) interval: a paired test, which
-    removes the sample-to-sample variation both share (common random numbers)."""
+    """Mean of a − b over paired samples with its Student-t interval on n − 1 degrees of freedom
+    (``method`` says so): a paired test, which removes the sample-to-sample variation both share
+    (common random numbers). ``t`` is the statistic mean / se; one pair has no interval (±inf)."""
     d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
     n = d.size
     if n == 0:
         return {"n": 0}
     mean = float(d.mean())
     se = float(d.std(ddof=1) / math.sqrt(n)) if n > 1 else float("inf")
-    z = _z(level)
+    half = _t(level, n - 1) * se if n > 1 else float("inf")
     frac = float((d < 0).mean())
     return {
         "n": n,
         "mean": mean,
         "se": se,
-        "ci": [mean - z * se, mean + z * se],
+        "ci": [mean - half, mean + half],
+        "method": f"Student t, {n - 1} degrees of freedom",
         "share_a_better": frac,
-        # se = 0: every difference is the same; z is 0 for none, ±inf (certain) otherwise
-        "z": mean / se if se > 0 else (math.copysign(math.inf, mean) if mean else 0.0),
+        # se = 0: every difference is the same; t is 0 for none, ±inf (certain) otherwise
+        "t": mean / se if se > 0 else (math.copysign(math.inf, mean) if mean else 0.0),
     }
 
 
@@ -237,12 +279,15 @@ def samples_for_proportion(width: float, p: float = 0.5, level: float = 0.95) ->
 
 
 def samples_for_mean(width: float, std: float, level: float = 0.95) -> int:
-    """Samples for a two-sided interval of total ``width`` on a mean with standard deviation
-    ``std``."""
+    """Samples for a two-sided Student-t interval (that of ``paired_difference``) of total
+    ``width`` on a mean with standard deviation ``std``: the smallest n ≥ 2 with
+    2 t(n − 1) std / √n ≤ width."""
     if not width > 0:
         raise ValueError(f"interval width must be > 0, got {width!r}")
-    z = _z(level)
-    return int(math.ceil((2 * z * std / width) ** 2))
+    n = max(2, int(math.ceil((2 * _z(level) * std / width) ** 2)))  # the normal n: a lower bound
+    while 2 * _t(level, n - 1) * std / math.sqrt(n) > width:
+        n += 1
+    return n
 
 
 def spearman(x, y) -> float:
