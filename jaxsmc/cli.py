@@ -1037,6 +1037,31 @@ def _import_modules(names) -> None:
             raise ValueError(f"--import {name}: cannot import it ({err})") from err
 
 
+@contextlib.contextmanager
+def _one_line_warnings():
+    """An ``InputWarning`` (legal but noteworthy input) as one ``jaxsmc: warning:`` line, once
+    (each path that validates the scenario raises it again)."""
+    import warnings
+
+    from jaxsmc.pytree import InputWarning
+
+    shown, seen = warnings.showwarning, set()
+
+    def show(message, category, *args, **kwargs):
+        if issubclass(category, InputWarning):
+            if str(message) not in seen:
+                seen.add(str(message))
+                print(f"jaxsmc: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, *args, **kwargs)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "resume", False) and not args.out:
@@ -1045,7 +1070,8 @@ def main(argv=None) -> int:
     try:
         _use_cpu_cores(args.cpu_devices)
         _import_modules(args.imports or [])
-        return args.fn(args)
+        with _one_line_warnings():
+            return args.fn(args)
     except ValueError as err:  # bad input: one line, exit 2
         print(f"jaxsmc: error: {err}", file=sys.stderr)
         return 2

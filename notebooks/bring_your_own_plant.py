@@ -231,7 +231,7 @@ def nominal() -> Scenario:
         model=DIParams(),  # what the controller believes: nominal
         gains=STAGains(),
         ref_params=DIRef(),
-        x0=jnp.asarray([1.0, 0.0]),
+        x0=np.array([1.0, 0.0]),  # NumPy float64: exact in a float64 run, wherever x64 is on
         name=NAME,  # monte_carlo finds the dispersion by this name
         plant=PLANT,
         controller=STA,

@@ -878,9 +878,9 @@ def tune(
         raise ValueError(f"baseline_sigma must be > 0, got {baseline_sigma!r}")
     if baseline_rollouts is not None:
         baseline_rollouts = _check_int("baseline_rollouts", baseline_rollouts, 2 * n_train)
-    space = gain_space(sc.gains, frozen=frozen, bounds=bounds)
     sampler = sampler if sampler is not None else registry.sampler(sc.name)
     prepare(sc, sampler)
+    space = gain_space(sc.gains, frozen=frozen, bounds=bounds)
     _check_terms(sc, sampler, obj, metrics)
     train_metrics = _needed_metrics(sc, obj, metrics)
     with contextlib.ExitStack() as stack:

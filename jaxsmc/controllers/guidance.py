@@ -68,6 +68,12 @@ class GuidanceTable:
         check_positive("ref_params.step", self.step)
         return self
 
+    def span(self) -> tuple[float, float]:
+        """[first, last] time of the grid (s): ``Scenario.validate`` refuses a run [0, t_final]
+        outside it, where ``at`` would hold an end point instead of following the nominal."""
+        t0, step = float(self.t0), float(self.step)
+        return t0, t0 + (np.shape(self.x)[0] - 1) * step
+
     def at(self, t):
         """Linear interpolation at time ``t`` (clamped to the grid's ends)."""
         n = self.x.shape[0]

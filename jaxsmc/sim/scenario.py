@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -17,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.pytree import (
+    InputWarning,
     check_choice,
     check_finite,
     check_nonnegative,
@@ -151,6 +153,7 @@ class Scenario:
                 leaf.validate()
             else:
                 check_finite(field, leaf)
+            self._check_span(field, leaf)
         check_finite("x0", self.x0)
         for leaf in jax.tree_util.tree_leaves(self.x0):
             kind = jnp.result_type(leaf)
@@ -173,6 +176,18 @@ class Scenario:
                         f"sensor_noise must have the measured output's shape {y.shape} (or one "
                         f"value for all), got shape {shape}"
                     )
+        rounded = self.float32_rounded()
+        if rounded:
+            (path, value, short), others = rounded[0], [p for p, _, _ in rounded[1:]]
+            also = f" (also {', '.join(others[:3])}{', …' if others[3:] else ''})" if others else ""
+            warnings.warn(
+                f"{path} = {value!r} in a float64 run is the float32 rounding of {short}{also}: "
+                "the scenario was built in float32 (e.g. jnp.asarray outside jax.enable_x64) and "
+                "cast, so float64 results carry float32 inputs (a float64 reference then agrees "
+                "to ~1e-7, not ~1e-13); build it inside jax.enable_x64(True) or from Python floats",
+                InputWarning,
+                stacklevel=2,
+            )
         if len(jax.tree_util.tree_leaves(self.x0)) != 1:
             return self  # a structured state (a pytree of arrays): each leaf checked finite above
         x0 = np.asarray(jax.tree_util.tree_leaves(self.x0)[0])
@@ -184,6 +199,61 @@ class Scenario:
                 f"({', '.join(self.plant.state_names)}), got shape {x0.shape}"
             )
         return self
+
+    def float32_rounded(self) -> list[tuple[str, float, str]]:
+        """In a float64 run (a float64 ``x0``): the leaves that are or were float32 (before a
+        cast), as (path of a first float32-rounded element, its value, the short decimal it
+        rounds); [] otherwise.
+
+        A leaf was float32 when every element is a float32 (v == float32(v)) and one of them is
+        float32-rounded: more than 12 significant bits in use (so 0.5, 0.75, integers and other
+        short binary fractions are not) and its shortest float32 decimal reads back in float64
+        as another number (0.05000000074505806, float32's 0.05, is; 0.05 is not). A float64
+        value is a float32 by chance once in ~5·10⁸, so a whole table of them does not pass for
+        one.
+        """
+        from jaxsmc.sim.rollout import state_dtype
+
+        if state_dtype(self.x0) != np.float64:
+            return []
+        out = []
+        for field in ("params", "model", "gains", "ref_params", "x0", "sensor_noise"):
+            for path, leaf in jax.tree_util.tree_flatten_with_path(getattr(self, field))[0]:
+                a = None if isinstance(leaf, jax.core.Tracer) else np.asarray(leaf)
+                if a is None or a.dtype not in (np.float32, np.float64) or a.size == 0:
+                    continue
+                flat = a.astype(np.float64).ravel()
+                if not np.all(flat.astype(np.float32).astype(np.float64) == flat):
+                    continue
+                mant = (np.frexp(flat)[0] * 2.0**53).astype(np.int64)
+                for i in np.flatnonzero(mant & (2**41 - 1)):  # more than 12 of the 53 bits
+                    short = str(np.float32(flat[i]))
+                    if float(short) != flat[i]:
+                        at = "".join(f"[{int(j)}]" for j in np.unravel_index(i, a.shape))
+                        out.append(
+                            (f"{field}{jax.tree_util.keystr(path)}{at}", float(flat[i]), short)
+                        )
+                        break
+        return out
+
+    def _check_span(self, field: str, leaf) -> None:
+        """A table in time (a leaf with ``span() -> (first, last)`` s, e.g. the reentry's guidance
+        table) must cover the whole run [0, t_final]: past its ends it would hold an end point,
+        a run that no longer follows its reference but can still be scored a success."""
+        if not hasattr(leaf, "span"):
+            return
+        first, last = leaf.span()
+        tol = 1e-9 * max(1.0, abs(last))
+        if self.t_final > last + tol:
+            raise ValueError(
+                f"t_final={self.t_final:g} s is past the end of {field} ({type(leaf).__name__}) "
+                f"at {last:g} s, where it would hold its last point; set t_final <= {last:g}"
+            )
+        if first > tol:
+            raise ValueError(
+                f"{field} ({type(leaf).__name__}) starts at {first:g} s, after the run's start "
+                "(t = 0), where it would hold its first point"
+            )
 
     def astype(self, dtype) -> Scenario:
         """Cast every floating leaf to ``dtype`` (float32 default, float64 for reference checks)."""
