@@ -165,7 +165,8 @@ def cmd_simulate(args) -> int:
         sampler = _dispersion(args, sc)
         for w in prepare(sc, sampler):
             print(f"jaxsmc: warning: {w}", file=sys.stderr)
-        sc = draw(sc, sampler, seed_key(seed), args.sample)
+        key = seed_key(seed)
+        sc = draw(sc, sampler, key, args.sample)
     if args.log_every is None:  # the default: about every 10 steps, on an interval that fits
         log_every = log_interval(sc, 10)
     else:
@@ -182,8 +183,14 @@ def cmd_simulate(args) -> int:
             check_writable(path, what, folder=False)
     for w in js.scenarios.check(sc):  # legal but probably not meant, e.g. a fault past t_final
         print(f"jaxsmc: warning: {w}", file=sys.stderr)
-    with _steps_bar(not args.quiet, sc):
-        tr = js.simulate(sc, log_every=log_every)
+    if args.sample is None:
+        with _steps_bar(not args.quiet, sc):
+            tr = js.simulate(sc, log_every=log_every)
+    else:  # the study's metrics: sample I in its lane of the study's block program
+        from jaxsmc.sim.batch import replay
+
+        with _steps_bar(not args.quiet, sc):
+            tr = replay(nominal, sampler, key, args.sample, log_every=log_every)
     which = "" if args.sample is None else f", Monte-Carlo sample {args.sample} of seed {seed}"
     print(
         f"{nominal.name} / {sc.controller.name}{which}: {sc.n_steps} steps of {sc.dt:g} s"
@@ -202,6 +209,15 @@ def cmd_simulate(args) -> int:
     if sc.success is not None:
         ok = (not tr.failed) and bool(all(np.ravel(sc.success(tr.metrics))))
         print(f"  success: {'yes' if ok else 'no'} ({sc.success_text})")
+    if tr.log_metrics is not None:
+        from jaxsmc.sim.batch import metrics_difference
+
+        gap = metrics_difference(tr.metrics, tr.log_metrics)
+        print(
+            f"  metrics: the study's for sample {args.sample}, bit for bit (its lane of the "
+            "study's block program); the logged trajectory ran as a program of its own, its "
+            f"metrics within {gap:.1e} (relative) of these"
+        )
     if args.json:
         Path(args.json).write_text(
             json.dumps(
@@ -222,6 +238,8 @@ def cmd_simulate(args) -> int:
                     },
                     "fail_step": tr.fail_step,
                     "metrics": _jsonable(tr.metrics),
+                    # --sample: `metrics` are the study's; those of the logged run, its own program
+                    "log_metrics": None if tr.log_metrics is None else _jsonable(tr.log_metrics),
                     "t": tr.t.tolist(),
                     "x": _jsonable(tr.x),
                     "u": tr.u.tolist(),
@@ -818,8 +836,10 @@ def build_parser() -> argparse.ArgumentParser:
         type=_nonnegative,
         default=None,
         metavar="I",
-        help="replay Monte-Carlo sample I of the scenario's dispersion instead of the nominal "
-        "(the same draw as sample I of `jaxsmc montecarlo` with the same --seed; default: nominal)",
+        help="replay Monte-Carlo sample I of the scenario's dispersion instead of the nominal: "
+        "the same draw as sample I of `jaxsmc montecarlo` with the same --seed, its metrics the "
+        "study's bit for bit (its block of the study is run: a chunk's time); the logged "
+        "trajectory is a run of its own, within the printed relative difference (default: nominal)",
     )
     sp.add_argument(
         "--seed",

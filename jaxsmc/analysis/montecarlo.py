@@ -76,7 +76,8 @@ class MonteCarloResult:
     #: ``study(...)`` of the run (what determines each sample), saved, so that ``replay`` can
     #: refuse a scenario or sampler other than the study's.
     study: dict | None = dataclasses.field(default=None, repr=False, compare=False)
-    #: (scenario, sampler) of the run, for ``replay``; not saved (a loaded result is given them).
+    #: (scenario, sampler, metrics) of the run, for ``replay``; not saved (a loaded result is
+    #: given the scenario and sampler).
     source: tuple | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
@@ -148,12 +149,13 @@ class MonteCarloResult:
         return out
 
     def replay(self, i: int, scenario=None, sampler=None, log_every: int | None = 1):
-        """Sample ``i`` run again alone, logged: the ``Trajectory`` of ``js.simulate`` on the very
-        scenario the study drew for it (the same inputs and sensor noise, bit for bit). The single
-        run is compiled apart from the batch, so its metrics equal the study's to rounding: 1e-5
-        relative for asosmc on flexarm-tracking in float32, but a sign-switching law amplifies
-        one-ulp differences (smc: 1e-3 there, 2.5e-2 in a 1 s regulation run) — run
-        ``astype(jnp.float64)`` for a closer match.
+        """Sample ``i`` again, logged: a ``Trajectory`` whose ``metrics`` and ``fail_step`` are the
+        study's, bit for bit (``sim.batch.replay``: the sample in its own lane of the study's
+        block program, which costs one block like a chunk of the study), on the very scenario
+        the study drew for it (the same inputs and sensor noise). The logged rows are a separate
+        run of that scenario, a program of its own: its metrics, ``log_metrics``, differ from
+        the study's by rounding that a sign-switching law amplifies (up to ~1e-2 relative in
+        float32; ``sim.batch.metrics_difference`` measures them).
 
         A result from ``monte_carlo`` remembers its scenario and sampler; a loaded one needs
         ``scenario`` (the Scenario that was run, e.g. ``js.scenarios.get(name, **settings)``)
@@ -162,13 +164,11 @@ class MonteCarloResult:
         it would replay another sample.
         """
         from jaxsmc import scenarios
-        from jaxsmc.sim.batch import draw
-        from jaxsmc.sim.keys import seed_key
-        from jaxsmc.sim.rollout import simulate
+        from jaxsmc.sim.batch import replay
 
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < self.n:
             raise ValueError(f"sample must be an integer in [0, {self.n}), got {i!r}")
-        sc, smp = self.source if self.source is not None else (None, None)
+        sc, smp, metrics = self.source if self.source is not None else (None, None, None)
         sc = scenario if scenario is not None else sc
         if sc is None:
             raise ValueError(
@@ -189,7 +189,14 @@ class MonteCarloResult:
                     f"would be another: {'; '.join(_differences(have, want))} (pass the scenario "
                     "and sampler that were run)"
                 )
-        return simulate(draw(sc, smp, seed_key(self.seed), int(i)), log_every=log_every)
+        if metrics is None and self.study is not None:
+            ran = self.study.get("metrics")
+            if ran is not None and ran != [repr(m) for m in sc.metric_set]:
+                raise ValueError(
+                    f"replay({i}): the study ran the metrics {ran}, not the scenario's own; "
+                    "replay the result monte_carlo returned (a loaded one does not keep them)"
+                )
+        return replay(sc, smp, seed_key(self.seed), int(i), log_every=log_every, metrics=metrics)
 
     def _labels(self, m, metric: str = "iae"):
         """Component labels of a metric: the error names for a per-error-component metric of that
@@ -539,7 +546,7 @@ def monte_carlo(
         result = _run(sc, sampler, n, seed, chunk_size, folder, progress, metrics, devices, fp)
         result.warnings = tuple(warnings)
         result.study = want
-        result.source = (sc, sampler)
+        result.source = (sc, sampler, metrics)
         if folder is not None and proc == 0:
             result.save(folder / "result.npz")
     return result

@@ -8,6 +8,7 @@ batched entry point goes through: Monte Carlo, comparison, sensitivity, worst ca
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 
 import jax
@@ -22,6 +23,8 @@ __all__ = [
     "sample",
     "sample_values",
     "draw",
+    "replay",
+    "metrics_difference",
     "batch_rollout",
     "chunked_rollout",
     "run_batch",
@@ -61,8 +64,47 @@ def sample(sc: Scenario, sampler, key, index, values=None):
 
 
 def draw(sc: Scenario, sampler, key, index) -> Scenario:
-    """The scenario of sample ``index`` (replay it with ``js.simulate``)."""
+    """The scenario of sample ``index``: its inputs and sensor noise, bit for bit. ``js.simulate``
+    of it is a program of its own, whose metrics differ from the study's by rounding (``replay``
+    gives the study's)."""
     return sample(sc, sampler, key, index)[0]
+
+
+def replay(sc: Scenario, sampler, key, index: int, log_every=1, metrics=None, devices=None):
+    """Sample ``index`` of a study of ``sc``: a logged ``Trajectory`` whose ``metrics`` and
+    ``fail_step`` are the study's, bit for bit.
+
+    They come from ``run_batch`` of that one index: the study's compiled block program, the
+    sample in its own lane (so this costs one block, ``block_size`` samples per device, like a
+    chunk of the study). The logged rows come from ``js.simulate`` of the drawn scenario, a
+    program of its own: a chattering law amplifies its one-ulp differences, so its metrics
+    (``log_metrics``; ``metrics_difference`` measures them) differ from the study's, up to
+    ~1e-2 relative on a sign-switching law in float32. ``metrics``: the study's metric set
+    (None: the scenario's own).
+    """
+    from jaxsmc.sim.rollout import simulate
+
+    tr = simulate(draw(sc, sampler, key, index), log_every=log_every, metrics=metrics)
+    res, _ = run_batch(sc, sampler, key, np.asarray([index]), metrics=metrics, devices=devices)
+    study = {k: np.asarray(v[0]) for k, v in res.metrics.items()}
+    return dataclasses.replace(
+        tr, metrics=study, fail_step=int(res.fail_step[0]), log_metrics=tr.metrics
+    )
+
+
+def metrics_difference(a: dict, b: dict) -> float:
+    """The largest relative difference |x − y| / max(|x|, |y|) between two metric dicts, over
+    every metric and component (0 where both are 0; NaN where one is NaN)."""
+    worst = 0.0
+    for k in a:
+        x = np.asarray(a[k], np.float64)
+        y = np.asarray(b[k], np.float64)
+        den = np.maximum(np.abs(x), np.abs(y))
+        if np.isnan(x).any() or np.isnan(y).any():
+            return float("nan")
+        rel = np.where(den > 0, np.abs(x - y) / np.where(den > 0, den, 1.0), 0.0)
+        worst = max(worst, float(np.max(rel, initial=0.0)))
+    return worst
 
 
 def _one(sc, sampler, key, index, metrics, log_every):

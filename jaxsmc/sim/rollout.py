@@ -70,7 +70,9 @@ class Trajectory:
     before the actuator stage, ``actuator`` its state, ``signals`` (dict of (n, ...) arrays: the
     controller's ``signals``, ``{}`` when it has none), ``metrics`` (dict of arrays) and
     ``fail_step`` (−1: no failure). Row j is time j·log_every·dt; the last row is t_final. ``u[j]``
-    is the input applied from ``t[j]`` on.
+    is the input applied from ``t[j]`` on. A replayed Monte-Carlo sample (``sim.batch.replay``)
+    has the study's ``metrics`` and ``fail_step``, and in ``log_metrics`` those of the logged run,
+    a program of its own (None otherwise).
     """
 
     t: np.ndarray
@@ -86,6 +88,7 @@ class Trajectory:
     fail_step: int
     scenario: Scenario
     signals: dict = dataclasses.field(default_factory=dict)
+    log_metrics: dict | None = None
 
     @property
     def failed(self) -> bool:
