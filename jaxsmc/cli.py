@@ -124,14 +124,16 @@ def cmd_list(args) -> int:
     return 0
 
 
-def _steps_bar(enabled: bool, sc):
-    """A bar over the steps of one long simulation (``sim.progress``: runs that tick)."""
+def _steps_bar(enabled: bool, sc, sweeps: int = 1):
+    """A bar over the steps of one long simulation (``sim.progress``: runs that tick), or of
+    ``sweeps`` of them one after another (a replay: the logged run, then the study's block)."""
     from jaxsmc.sim import progress
 
     if not enabled or sc.n_steps < progress.TICK_MIN_STEPS:
         return contextlib.nullcontext()
     name = f"{sc.name}/{sc.controller.name}"
-    return progress.bar(name, sc.n_steps, sc.n_steps, 1, "step", "compiling", unit_scale=True)
+    total = sweeps * sc.n_steps
+    return progress.bar(name, total, sc.n_steps, sweeps, "step", "compiling", unit_scale=True)
 
 
 def cmd_simulate(args) -> int:
@@ -189,7 +191,7 @@ def cmd_simulate(args) -> int:
     else:  # the study's metrics: sample I in its lane of the study's block program
         from jaxsmc.sim.batch import replay
 
-        with _steps_bar(not args.quiet, sc):
+        with _steps_bar(not args.quiet, sc, sweeps=2):
             tr = replay(nominal, sampler, key, args.sample, log_every=log_every)
     which = "" if args.sample is None else f", Monte-Carlo sample {args.sample} of seed {seed}"
     print(
@@ -213,10 +215,12 @@ def cmd_simulate(args) -> int:
         from jaxsmc.sim.batch import metrics_difference
 
         gap = metrics_difference(tr.metrics, tr.log_metrics)
+        own = {-1: "did not diverge"}.get(tr.log_fail_step, f"diverged at step {tr.log_fail_step}")
         print(
             f"  metrics: the study's for sample {args.sample}, bit for bit (its lane of the "
             "study's block program); the logged trajectory ran as a program of its own, its "
             f"metrics within {gap:.1e} (relative) of these"
+            + ("" if tr.log_fail_step == tr.fail_step else f", and it {own}")
         )
     if args.json:
         Path(args.json).write_text(
@@ -240,6 +244,7 @@ def cmd_simulate(args) -> int:
                     "metrics": _jsonable(tr.metrics),
                     # --sample: `metrics` are the study's; those of the logged run, its own program
                     "log_metrics": None if tr.log_metrics is None else _jsonable(tr.log_metrics),
+                    "log_fail_step": tr.log_fail_step,
                     "t": tr.t.tolist(),
                     "x": _jsonable(tr.x),
                     "u": tr.u.tolist(),

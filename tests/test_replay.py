@@ -11,6 +11,10 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
+from jaxsmc.metrics import IntegralErrors
+from jaxsmc.sim.batch import draw, metrics_difference
+from jaxsmc.sim.keys import seed_key
+from jaxsmc.sim.rollout import log_interval
 
 SETTINGS = dict(t_final=0.3)
 
@@ -22,6 +26,7 @@ def _same_as_study(tr, mc, i):
         assert np.array_equal(np.asarray(tr.metrics[k]), v[i]), (k, tr.metrics[k], v[i])
     assert tr.fail_step == mc.fail_step[i]
     assert set(tr.log_metrics) == set(mc.metrics)  # the logged run's own, beside
+    assert isinstance(tr.log_fail_step, int)
 
 
 def _mc(tmp_path=None):
@@ -84,6 +89,7 @@ def _cli_same_as_study(stdout, record, mc, i):
         assert np.array_equal(got, v[i]), (k, got, v[i])
     assert record["fail_step"] == mc.fail_step[i]
     assert set(record["log_metrics"]) == set(mc.metrics)
+    assert isinstance(record["log_fail_step"], int)
     assert f"metrics: the study's for sample {i}, bit for bit" in stdout
     assert "the logged trajectory ran as a program of its own, its metrics within" in stdout
 
@@ -94,14 +100,41 @@ def test_replay_of_a_chattering_law_is_the_study_bit_for_bit(tmp_path):
     command line, for a sample past the study's first chunk."""
     sc = js.scenarios.get("flexarm-regulation", controller="smc", t_final=0.2)
     mc = js.monte_carlo(sc, n=6, seed=5, chunk_size=2, progress=False)
-    _same_as_study(mc.replay(5), mc, 5)
+    tr = mc.replay(5)
+    _same_as_study(tr, mc, 5)
+    # the logged rows are js.simulate of the drawn sample, whose metrics are not the study's
+    drawn = draw(sc, js.scenarios.sampler(sc.name), seed_key(5), 5)
+    own = js.simulate(drawn)
+    for k, v in own.metrics.items():
+        assert np.array_equal(tr.log_metrics[k], v), k
+    assert metrics_difference(tr.metrics, tr.log_metrics) > 1e-4  # the old replay's metrics
     out = tmp_path / "s.json"
     r = _cli(
         "simulate", "flexarm-regulation", "--controller", "smc", "--set", "t_final=0.2",
         "--sample", "5", "--seed", "5", "--json", str(out),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
-    _cli_same_as_study(r.stdout, json.loads(out.read_text()), mc, 5)
+    record = json.loads(out.read_text())
+    _cli_same_as_study(r.stdout, record, mc, 5)
+    own = js.simulate(drawn, log_every=log_interval(drawn, 10))  # the command's default logging
+    for k, v in own.metrics.items():
+        assert np.array_equal(np.asarray(record["log_metrics"][k], dtype=v.dtype), v), k
+    assert record["log_fail_step"] == own.fail_step
+    gap = metrics_difference({k: v[5] for k, v in mc.metrics.items()}, own.metrics)
+    assert f"its metrics within {gap:.1e} (relative) of these" in r.stdout
+
+
+def test_replay_runs_the_metrics_the_study_ran(tmp_path):
+    """A study of other metrics than the scenario's is replayed with them (the same program and
+    the same keys); a loaded one, which keeps only their names, is refused, saying why."""
+    sc = js.scenarios.get("flexarm-tracking", **SETTINGS)
+    mc = js.monte_carlo(
+        sc, n=3, seed=2, out=tmp_path / "mc", progress=False, metrics=(IntegralErrors(),)
+    )
+    _same_as_study(mc.replay(2), mc, 2)
+    loaded = js.MonteCarloResult.load(tmp_path / "mc" / "result.npz")
+    with pytest.raises(ValueError, match=r"replay\(2\): the study ran the metrics"):
+        loaded.replay(2, scenario=sc)
 
 
 @pytest.mark.slow

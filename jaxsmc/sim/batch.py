@@ -79,8 +79,8 @@ def replay(sc: Scenario, sampler, key, index: int, log_every=1, metrics=None, de
     chunk of the study). The logged rows come from ``js.simulate`` of the drawn scenario, a
     program of its own: a chattering law amplifies its one-ulp differences, so its metrics
     (``log_metrics``; ``metrics_difference`` measures them) differ from the study's, up to
-    ~1e-2 relative on a sign-switching law in float32. ``metrics``: the study's metric set
-    (None: the scenario's own).
+    ~3e-2 relative on a sign-switching law in float32, and near a bound its failure step
+    (``log_fail_step``) may too. ``metrics``: the study's metric set (None: the scenario's own).
     """
     from jaxsmc.sim.rollout import simulate
 
@@ -88,21 +88,28 @@ def replay(sc: Scenario, sampler, key, index: int, log_every=1, metrics=None, de
     res, _ = run_batch(sc, sampler, key, np.asarray([index]), metrics=metrics, devices=devices)
     study = {k: np.asarray(v[0]) for k, v in res.metrics.items()}
     return dataclasses.replace(
-        tr, metrics=study, fail_step=int(res.fail_step[0]), log_metrics=tr.metrics
+        tr,
+        metrics=study,
+        fail_step=int(res.fail_step[0]),
+        log_metrics=tr.metrics,
+        log_fail_step=tr.fail_step,
     )
 
 
 def metrics_difference(a: dict, b: dict) -> float:
     """The largest relative difference |x − y| / max(|x|, |y|) between two metric dicts, over
-    every metric and component (0 where both are 0; NaN where one is NaN)."""
+    every metric and component: 0 where the two are equal (both NaN, or the same infinity
+    included), inf where only one is finite or NaN."""
     worst = 0.0
     for k in a:
         x = np.asarray(a[k], np.float64)
         y = np.asarray(b[k], np.float64)
-        den = np.maximum(np.abs(x), np.abs(y))
-        if np.isnan(x).any() or np.isnan(y).any():
-            return float("nan")
-        rel = np.where(den > 0, np.abs(x - y) / np.where(den > 0, den, 1.0), 0.0)
+        same = (x == y) | (np.isnan(x) & np.isnan(y))
+        finite = np.isfinite(x) & np.isfinite(y)
+        den = np.where(finite & ~same, np.maximum(np.abs(x), np.abs(y)), 1.0)
+        with np.errstate(invalid="ignore"):  # inf - inf, masked out below
+            gap = np.abs(x - y) / den
+        rel = np.where(same, 0.0, np.where(finite, gap, np.inf))
         worst = max(worst, float(np.max(rel, initial=0.0)))
     return worst
 

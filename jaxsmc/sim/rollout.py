@@ -71,8 +71,8 @@ class Trajectory:
     controller's ``signals``, ``{}`` when it has none), ``metrics`` (dict of arrays) and
     ``fail_step`` (−1: no failure). Row j is time j·log_every·dt; the last row is t_final. ``u[j]``
     is the input applied from ``t[j]`` on. A replayed Monte-Carlo sample (``sim.batch.replay``)
-    has the study's ``metrics`` and ``fail_step``, and in ``log_metrics`` those of the logged run,
-    a program of its own (None otherwise).
+    has the study's ``metrics`` and ``fail_step``, and in ``log_metrics`` and ``log_fail_step``
+    those of the logged rows' run, a program of its own (None otherwise).
     """
 
     t: np.ndarray
@@ -89,6 +89,7 @@ class Trajectory:
     scenario: Scenario
     signals: dict = dataclasses.field(default_factory=dict)
     log_metrics: dict | None = None
+    log_fail_step: int | None = None
 
     @property
     def failed(self) -> bool:
