@@ -97,9 +97,10 @@ def _cli_same_as_study(stdout, record, mc, i):
 def test_replay_of_a_chattering_law_is_the_study_bit_for_bit(tmp_path):
     """The arm's first-order SMC, whose sign law turned one-ulp differences of a separately
     compiled run into 2.5e-2 of ITAE: the study's metrics, bit for bit, in Python and on the
-    command line, for a sample past the study's first chunk."""
+    command line, for samples past the study's first chunk and past its first block."""
     sc = js.scenarios.get("flexarm-regulation", controller="smc", t_final=0.2)
-    mc = js.monte_carlo(sc, n=6, seed=5, chunk_size=2, progress=False)
+    mc = js.monte_carlo(sc, n=300, seed=5, chunk_size=100, progress=False)
+    _same_as_study(mc.replay(290, log_every=None), mc, 290)  # block 1 on one CPU device
     tr = mc.replay(5)
     _same_as_study(tr, mc, 5)
     # the logged rows are js.simulate of the drawn sample, whose metrics are not the study's

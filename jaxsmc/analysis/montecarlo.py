@@ -150,12 +150,13 @@ class MonteCarloResult:
 
     def replay(self, i: int, scenario=None, sampler=None, log_every: int | None = 1):
         """Sample ``i`` again, logged: a ``Trajectory`` whose ``metrics`` and ``fail_step`` are the
-        study's, bit for bit (``sim.batch.replay``: the sample in its own lane of the study's
-        block program, which costs one block like a chunk of the study), on the very scenario
-        the study drew for it (the same inputs and sensor noise). The logged rows are a separate
-        run of that scenario, a program of its own: its metrics, ``log_metrics``, differ from
-        the study's by rounding that a sign-switching law amplifies (up to ~1e-2 relative in
-        float32; ``sim.batch.metrics_difference`` measures them).
+        study's, bit for bit on the study's platform (``sim.batch.replay``: the sample in its
+        own lane of the study's block program, which costs one block like a chunk of the
+        study), on the very scenario the study drew for it (the same inputs and sensor noise).
+        The logged rows are a separate run of that scenario, a program of its own: its metrics,
+        ``log_metrics``, differ from the study's by rounding that a sign-switching law amplifies
+        (2.8e-2 relative on the arm's SMC in float32; ``sim.batch.metrics_difference`` measures
+        them), and ``log_fail_step`` is its failure step.
 
         A result from ``monte_carlo`` remembers its scenario and sampler; a loaded one needs
         ``scenario`` (the Scenario that was run, e.g. ``js.scenarios.get(name, **settings)``)

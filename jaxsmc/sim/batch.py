@@ -72,15 +72,17 @@ def draw(sc: Scenario, sampler, key, index) -> Scenario:
 
 def replay(sc: Scenario, sampler, key, index: int, log_every=1, metrics=None, devices=None):
     """Sample ``index`` of a study of ``sc``: a logged ``Trajectory`` whose ``metrics`` and
-    ``fail_step`` are the study's, bit for bit.
+    ``fail_step`` are the study's, bit for bit (on the study's platform: a CPU's blocks and an
+    accelerator's are other programs).
 
     They come from ``run_batch`` of that one index: the study's compiled block program, the
-    sample in its own lane (so this costs one block, ``block_size`` samples per device, like a
-    chunk of the study). The logged rows come from ``js.simulate`` of the drawn scenario, a
-    program of its own: a chattering law amplifies its one-ulp differences, so its metrics
-    (``log_metrics``; ``metrics_difference`` measures them) differ from the study's, up to
-    ~3e-2 relative on a sign-switching law in float32, and near a bound its failure step
-    (``log_fail_step``) may too. ``metrics``: the study's metric set (None: the scenario's own).
+    sample in its own lane (XLA rounds some lanes otherwise), so this costs one block
+    (``block_size`` samples per device) like a chunk of the study. The logged rows come from
+    ``js.simulate`` of the drawn scenario, a program of its own: a chattering law amplifies its
+    one-ulp differences, so its metrics (``log_metrics``; ``metrics_difference`` measures them)
+    differ from the study's, 2.8e-2 relative on the arm's SMC in float32, and near a bound its
+    failure step (``log_fail_step``) may too. ``metrics``: the study's metric set (None: the
+    scenario's own).
     """
     from jaxsmc.sim.rollout import simulate
 
