@@ -127,14 +127,16 @@ def cmd_list(args) -> int:
     return 0
 
 
-def _steps_bar(enabled: bool, sc):
-    """A bar over the steps of one long simulation (``sim.progress``: runs that tick)."""
+def _steps_bar(enabled: bool, sc, sweeps: int = 1):
+    """A bar over the steps of one long simulation (``sim.progress``: runs that tick), or of
+    ``sweeps`` of them one after another (a replay: the logged run, then the study's block)."""
     from jaxsmc.sim import progress
 
     if not enabled or sc.n_steps < progress.TICK_MIN_STEPS:
         return contextlib.nullcontext()
     name = f"{sc.name}/{sc.controller.name}"
-    return progress.bar(name, sc.n_steps, sc.n_steps, 1, "step", "compiling", unit_scale=True)
+    total = sweeps * sc.n_steps
+    return progress.bar(name, total, sc.n_steps, sweeps, "step", "compiling", unit_scale=True)
 
 
 def cmd_simulate(args) -> int:
@@ -168,7 +170,8 @@ def cmd_simulate(args) -> int:
         sampler = _dispersion(args, sc)
         for w in prepare(sc, sampler):
             print(f"jaxsmc: warning: {w}", file=sys.stderr)
-        sc = draw(sc, sampler, seed_key(seed), args.sample)
+        key = seed_key(seed)
+        sc = draw(sc, sampler, key, args.sample)
     if args.log_every is None:  # the default: about every 10 steps, on an interval that fits
         log_every = log_interval(sc, 10)
     else:
@@ -185,8 +188,14 @@ def cmd_simulate(args) -> int:
             check_writable(path, what, folder=False)
     for w in js.scenarios.check(sc):  # legal but probably not meant, e.g. a fault past t_final
         print(f"jaxsmc: warning: {w}", file=sys.stderr)
-    with _steps_bar(not args.quiet, sc):
-        tr = js.simulate(sc, log_every=log_every)
+    if args.sample is None:
+        with _steps_bar(not args.quiet, sc):
+            tr = js.simulate(sc, log_every=log_every)
+    else:  # the study's metrics: sample I in its lane of the study's block program
+        from jaxsmc.sim.batch import replay
+
+        with _steps_bar(not args.quiet, sc, sweeps=2):
+            tr = replay(nominal, sampler, key, args.sample, log_every=log_every)
     which = "" if args.sample is None else f", Monte-Carlo sample {args.sample} of seed {seed}"
     print(
         f"{nominal.name} / {sc.controller.name}{which}: {sc.n_steps} steps of {sc.dt:g} s"
@@ -205,6 +214,17 @@ def cmd_simulate(args) -> int:
     if sc.success is not None:
         ok = (not tr.failed) and bool(all(np.ravel(sc.success(tr.metrics))))
         print(f"  success: {'yes' if ok else 'no'} ({sc.success_text})")
+    if tr.log_metrics is not None:
+        from jaxsmc.sim.batch import metrics_difference
+
+        gap = metrics_difference(tr.metrics, tr.log_metrics)
+        own = {-1: "did not diverge"}.get(tr.log_fail_step, f"diverged at step {tr.log_fail_step}")
+        print(
+            f"  metrics: the study's for sample {args.sample}, bit for bit (its lane of the "
+            "study's block program); the logged trajectory ran as a program of its own, its "
+            f"metrics within {gap:.1e} (relative) of these"
+            + ("" if tr.log_fail_step == tr.fail_step else f", and it {own}")
+        )
     if args.json:
         Path(args.json).write_text(
             json.dumps(
@@ -225,6 +245,9 @@ def cmd_simulate(args) -> int:
                     },
                     "fail_step": tr.fail_step,
                     "metrics": _jsonable(tr.metrics),
+                    # --sample: `metrics` are the study's; those of the logged run, its own program
+                    "log_metrics": None if tr.log_metrics is None else _jsonable(tr.log_metrics),
+                    "log_fail_step": tr.log_fail_step,
                     "t": tr.t.tolist(),
                     "x": _jsonable(tr.x),
                     "u": tr.u.tolist(),
@@ -807,8 +830,10 @@ def build_parser() -> argparse.ArgumentParser:
         type=_nonnegative,
         default=None,
         metavar="I",
-        help="replay Monte-Carlo sample I of the scenario's dispersion instead of the nominal "
-        "(the same draw as sample I of `jaxsmc montecarlo` with the same --seed; default: nominal)",
+        help="replay Monte-Carlo sample I of the scenario's dispersion instead of the nominal: "
+        "the same draw as sample I of `jaxsmc montecarlo` with the same --seed, its metrics the "
+        "study's bit for bit (its block of the study is run: a chunk's time); the logged "
+        "trajectory is a run of its own, within the printed relative difference (default: nominal)",
     )
     sp.add_argument(
         "--seed",
@@ -1046,6 +1071,31 @@ def _import_modules(names) -> None:
             raise ValueError(f"--import {name}: cannot import it ({err})") from err
 
 
+@contextlib.contextmanager
+def _one_line_warnings():
+    """An ``InputWarning`` (legal but noteworthy input) as one ``jaxsmc: warning:`` line, once
+    (each path that validates the scenario raises it again)."""
+    import warnings
+
+    from jaxsmc.pytree import InputWarning
+
+    shown, seen = warnings.showwarning, set()
+
+    def show(message, category, *args, **kwargs):
+        if issubclass(category, InputWarning):
+            if str(message) not in seen:
+                seen.add(str(message))
+                print(f"jaxsmc: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, *args, **kwargs)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "resume", False) and not args.out:
@@ -1054,7 +1104,8 @@ def main(argv=None) -> int:
     try:
         _use_cpu_cores(args.cpu_devices)
         _import_modules(args.imports or [])
-        return args.fn(args)
+        with _one_line_warnings():
+            return args.fn(args)
     except ValueError as err:  # bad input: one line, exit 2
         print(f"jaxsmc: error: {err}", file=sys.stderr)
         return 2
