@@ -67,8 +67,12 @@ def _scenario(name: str, controller: str | None, sets: dict, gains=None):
     comparison gets the same settings, and one that lacks a named gain is refused.
     """
     from jaxsmc import scenarios
+    from jaxsmc.analysis.gains_io import apply_gains
 
-    sc = scenarios.get(name, controller=controller, **({"gains": gains} if gains else {}))
+    # the file's gains before the settings, which are checked against the law they make (below)
+    sc = scenarios.get(name, controller=controller or (gains.controller if gains else None))
+    if gains is not None:
+        sc = apply_gains(sc, gains)
     for key, value in sets.items():
         try:
             sc = scenarios.override(sc, key, value)
@@ -78,6 +82,13 @@ def _scenario(name: str, controller: str | None, sets: dict, gains=None):
                     f"--set {key} for controller {sc.controller.name!r}: {err}"
                 ) from None
             raise
+    try:
+        scenarios.check_read(sc, sets, gains)
+    except ValueError as err:
+        text = str(err)  # "setting K=V has no effect: ..." reads "--set K=V ..." here
+        if text.startswith("setting "):
+            text = "--set " + text[len("setting ") :]
+        raise ValueError(text) from None
     return sc.validate()
 
 
@@ -86,15 +97,26 @@ def _gains_file(args):
     (None when not given)."""
     path = getattr(args, "gains", None)
     if not path:
+        if getattr(args, "gains_any_task", False):
+            raise ValueError(
+                "--gains-any-task allows a --gains FILE of another scenario or task: give "
+                "--gains FILE too"
+            )
         return None
     from jaxsmc import scenarios
     from jaxsmc.analysis.gains_io import apply_gains, load_gains
 
-    tuned = load_gains(path)
+    tuned = load_gains(path, any_task=args.gains_any_task)
     sc = scenarios.get(args.scenario)
     if tuned.plant != sc.plant.name or (args.controller and args.controller != tuned.controller):
         apply_gains(scenarios.get(args.scenario, controller=args.controller), tuned)  # refuses
     return tuned
+
+
+def _foreign_gains(tuned, sc) -> str | None:
+    """The line that says a --gains file of another scenario or task runs (--gains-any-task)."""
+    line = tuned.foreign(sc) if tuned is not None else None
+    return None if line is None else f"{line}; run here by --gains-any-task"
 
 
 def _jsonable(tree):
@@ -141,8 +163,10 @@ def cmd_simulate(args) -> int:
     from jaxsmc.analysis.storage import check_writable
     from jaxsmc.sim.rollout import check_log_every, log_interval
 
-    sc = _scenario(args.scenario, args.controller, _settings(args.set), _gains_file(args))
+    tuned = _gains_file(args)
+    sc = _scenario(args.scenario, args.controller, _settings(args.set), tuned)
     nominal = sc
+    foreign = _foreign_gains(tuned, sc)
     if args.sample is None:
         for flag, given in (
             ("--seed", args.seed),
@@ -189,6 +213,8 @@ def cmd_simulate(args) -> int:
         f"{nominal.name} / {sc.controller.name}{which}: {sc.n_steps} steps of {sc.dt:g} s"
         + (f"; DIVERGED at step {tr.fail_step}" if tr.failed else "")
     )
+    if foreign:
+        print(f"  gains: {foreign}")
     names = list(sc.plant.error_names)
     for key in ("iae", "ise", "itae", "itse", "mse", "mae", "peak"):
         if key in tr.metrics:
@@ -216,6 +242,7 @@ def cmd_simulate(args) -> int:
                         "disp": list(args.disp or []),
                         "dispersion_file": args.dispersion,
                         "gains_file": getattr(args, "gains", None),
+                        "gains_foreign": foreign,
                         "t_final": sc.t_final,
                         "dt": sc.dt,
                         "version": js.__version__,
@@ -480,6 +507,9 @@ def cmd_montecarlo(args) -> int:
         )
         results = [comparison.results[c] for c in names]
         print(f"  criterion: {results[0].success_text}")
+        foreign = _foreign_gains(tuned, base)
+        if foreign:
+            print(f"  gains: {foreign}")
         if out is not None:
             _keep_report_sections(args, out)
             sens = worst = None
@@ -527,7 +557,8 @@ def _settings_text(args) -> str:
 
     flags = [("--set", v) for v in args.set or []] + [("--disp", v) for v in args.disp or []]
     flags += [(f, v) for f, v in (("--dispersion", args.dispersion), ("--gains", args.gains)) if v]
-    return " ".join(f"{f} {shlex.quote(str(v))}" for f, v in flags)
+    text = " ".join(f"{f} {shlex.quote(str(v))}" for f, v in flags)
+    return text + (" --gains-any-task" if args.gains_any_task else "")
 
 
 def _keep_report_sections(args, out: Path) -> None:
@@ -621,6 +652,8 @@ def cmd_tune(args) -> int:
     )
     v = result.validation
     print(f"{sc.name} / {sc.controller.name}: {result.objective.describe(result.scales)}")
+    print(f"  {result.space.describe()}")
+    print(f"  {result.training_law()['text']}")
     print(
         f"  validation samples [0, {result.n_val}) of seed {result.seed}, training "
         f"[{result.n_val}, {result.n_val + result.n_train}); {result.rollouts_used} rollouts"
@@ -792,7 +825,15 @@ def build_parser() -> argparse.ArgumentParser:
             "--gains",
             metavar="FILE",
             help="run with the gains of this file (e.g. DIR/gains.json of `jaxsmc tune`); it "
-            "names its controller, which runs unless --controller names it too",
+            "names its controller, which runs unless --controller names it too, and the scenario "
+            "and task it was made on: another scenario's or task's file is refused unless "
+            "--gains-any-task",
+        )
+        sp.add_argument(
+            "--gains-any-task",
+            action="store_true",
+            help="run a --gains file made on another scenario or task of the same plant (the "
+            "output says so; default: refused)",
         )
 
     sp = sub.add_parser(
@@ -972,20 +1013,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--eps",
         metavar="START,END",
-        help="surrogate width annealed from START to END (default: the controller's own width "
-        "down to 1/100 of it)",
+        help="surrogate width annealed from START to END (default: for a sign law the "
+        "controller's own width down to 1/100 of it; a sat or tanh law trains as deployed)",
     )
     sp.add_argument(
         "--freeze",
         metavar="NAMES",
-        help="gains held at their value, e.g. c,lam[2] (a fuzzy approximator's rules are held "
-        "unless given a --bound)",
+        help="gains held at their value, e.g. c,lam[2] (the structure a gains class declares, "
+        "such as an approximator's rules, is always held; the summary names every held field)",
     )
     sp.add_argument(
         "--bound",
         action="append",
         metavar="NAME=LOW,HIGH",
-        help="keep a gain inside (LOW, HIGH) by a sigmoid (repeatable); others stay > 0 by a log",
+        help="keep a gain inside (LOW, HIGH) by a sigmoid (repeatable; LOW <= 0: linearly, the way "
+        "to tune a 0 entry or let a gain change sign); others keep their sign, tuned in log "
+        "magnitude",
     )
     sp.add_argument(
         "--fresh", action="store_true", help="a fresh training batch each step (default: fixed)"

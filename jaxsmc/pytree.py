@@ -2,6 +2,9 @@
 
 Array-valued fields are pytree leaves (they vmap, differentiate and shard); fields declared with
 ``static_field`` are part of the tree structure (hashable settings such as rule counts or names).
+A gains field declared with ``structure_field`` is a leaf that describes the law rather than
+tunes it (an approximator's centres, widths and input scales, an output limit): dispersed,
+batched and set like any leaf, never moved by ``js.tune``.
 Validation is explicit (``validate()``), never in ``__init__``: JAX rebuilds these objects with
 tracers inside ``jit``/``vmap``, where a value check cannot run.
 """
@@ -18,6 +21,8 @@ import numpy as np
 __all__ = [
     "pytree_dataclass",
     "static_field",
+    "structure_field",
+    "structure",
     "check_positive",
     "check_nonnegative",
     "check_finite",
@@ -38,6 +43,23 @@ def static_field(default: Any = dataclasses.MISSING, **kwargs) -> Any:
     if default is dataclasses.MISSING:
         return dataclasses.field(metadata=metadata, **kwargs)
     return dataclasses.field(default=default, metadata=metadata, **kwargs)
+
+
+def structure_field(default: Any = dataclasses.MISSING, **kwargs) -> Any:
+    """A leaf field that is the law's structure, not a gain: ``js.tune`` never tunes it (an
+    approximator's centres, widths and input scales, an output limit). Declared on the gains
+    class, so every law, built-in or a user's, says once what the tuner must hold."""
+    metadata = {"structure": True, **kwargs.pop("metadata", {})}
+    if default is dataclasses.MISSING:
+        return dataclasses.field(metadata=metadata, **kwargs)
+    return dataclasses.field(default=default, metadata=metadata, **kwargs)
+
+
+def structure(obj) -> tuple[str, ...]:
+    """The names of the fields of the dataclass ``obj`` (or class) declared ``structure_field``."""
+    if not dataclasses.is_dataclass(obj):
+        return ()
+    return tuple(f.name for f in dataclasses.fields(obj) if f.metadata.get("structure", False))
 
 
 def pytree_dataclass(cls):

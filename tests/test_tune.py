@@ -192,7 +192,7 @@ def test_gains_file_round_trip_and_refusals(tmp_path):
     tuned = js.load_gains(tmp_path / "g.json")
     assert (tuned.controller, tuned.plant) == ("adaptive-sta", "launch-vehicle")
     np.testing.assert_array_equal(np.asarray(tuned.gains.lam), np.asarray(gains.lam))  # bit-exact
-    got = js.scenarios.get("lv-timevarying-fault", gains=tuned)
+    got = js.scenarios.get("lv-multi-fault", gains=tuned)
     assert got.controller.name == "adaptive-sta" and got.gains.lam[0] == gains.lam[0]
     with pytest.raises(ValueError, match="for controller 'adaptive-sta', not 'sta'"):
         js.scenarios.get("lv-multi-fault", controller="sta", gains=tuned)
@@ -202,8 +202,11 @@ def test_gains_file_round_trip_and_refusals(tmp_path):
         js.scenarios.get("flexarm-regulation", gains=gains)
     arm = js.scenarios.get("flexarm-regulation")
     save_gains(tmp_path / "a.json", arm.gains.replace(k11=123.0), arm)
-    assert (
-        js.scenarios.get("flexarm-tracking", gains=load_gains(tmp_path / "a.json")).gains.k11 == 123
+    assert (  # another task's gains, allowed (tests/test_gain_space.py: refused without)
+        js.scenarios.get(
+            "flexarm-tracking", gains=load_gains(tmp_path / "a.json", any_task=True)
+        ).gains.k11
+        == 123
     )
     rec = json.loads((tmp_path / "a.json").read_text())
     rec["gains"]["gamma"] = [1.0, 2.0]

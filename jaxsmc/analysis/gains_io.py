@@ -3,7 +3,11 @@
 
 ``js.scenarios.get(NAME, gains=js.load_gains(FILE))`` runs the file's controller with the file's
 gains (``controller=`` naming another controller, or a scenario of another plant, is refused);
-``jaxsmc simulate|montecarlo NAME --gains FILE`` do the same from the command line.
+``jaxsmc simulate|montecarlo NAME --gains FILE`` do the same from the command line. Gains are
+made for a scenario and its task (rlv-case1's are not rlv-case2's, flexarm-regulation's not
+flexarm-tracking's): a file of another scenario or task is refused unless it was loaded with
+``load_gains(FILE, any_task=True)`` (``--gains-any-task``), and then ``TunedGains.foreign(sc)``
+is the line a report prints.
 
 The file holds every field of the gains dataclass by name (nested dataclasses such as the
 ``switching`` as objects, arrays as lists, settings as strings), plus where the gains came from::
@@ -40,7 +44,7 @@ FORMAT = "jaxsmc-gains/1"
 class TunedGains:
     """Gains read from a file: ``gains`` (the controller's gains dataclass) and the
     ``controller`` and ``plant`` they are for; ``scenario``/``task``: where they were made;
-    ``source``: the file."""
+    ``source``: the file; ``any_task``: the user allows them on another scenario or task."""
 
     controller: str
     plant: str
@@ -49,6 +53,21 @@ class TunedGains:
     task: str = ""
     source: str = ""
     info: dict = dataclasses.field(default_factory=dict, compare=False, hash=False)
+    any_task: bool = False
+
+    def foreign(self, sc) -> str | None:
+        """None when these gains were made on ``sc``'s scenario and task, else the line that
+        says where they were made and where they run."""
+        same = (not self.scenario or self.scenario == sc.name) and (
+            not self.task or self.task == sc.task
+        )
+        if same:
+            return None
+        src = f"gains file {self.source}" if self.source else "these gains"
+        return (
+            f"{src} was made on scenario {self.scenario!r} (task {self.task!r}), not "
+            f"{sc.name!r} (task {sc.task!r})"
+        )
 
 
 def gains_to_json(gains):
@@ -205,9 +224,10 @@ def _array(value, shape, where) -> np.ndarray:
     return arr
 
 
-def load_gains(path, like=None) -> TunedGains:
+def load_gains(path, like=None, any_task: bool = False) -> TunedGains:
     """Read a gains file written by ``save_gains`` (or ``jaxsmc tune``); a ValueError naming the
-    file and the field for anything wrong with it."""
+    file and the field for anything wrong with it. ``any_task``: allow them on a scenario or task
+    other than the file's (``--gains-any-task``; refused otherwise when applied)."""
     path = Path(path)
     try:
         record = json.loads(path.read_text())
@@ -234,6 +254,7 @@ def load_gains(path, like=None) -> TunedGains:
         task=record.get("task", ""),
         source=str(path),
         info=record.get("info", {}),
+        any_task=bool(any_task),
     )
 
 
@@ -252,6 +273,12 @@ def apply_gains(sc, gains):
             raise ValueError(
                 f"{src} is for controller {gains.controller!r}, not {ctrl.name!r}; "
                 f"run controller {gains.controller!r} (or leave the controller out)"
+            )
+        foreign = gains.foreign(sc)
+        if foreign and not gains.any_task:
+            raise ValueError(
+                f"{foreign}: gains are tuned for a scenario's task; to run them here anyway pass "
+                "--gains-any-task (load_gains(FILE, any_task=True))"
             )
         gains = gains.gains
     if not isinstance(gains, ctrl.gains_type):

@@ -22,21 +22,30 @@ paper's gains score ~1 on a mean objective); a diverged sample counts as the fai
 ``jaxsmc.analysis.objectives.Objective.penalised`` (10 × the worst healthy value; failures never
 pay); then the mean or CVaR_α (mean of the worst ⌈(1−α)n⌉ samples, as ``reporting.stats.cvar``).
 
-Gains. Every numeric field of the gains dataclass is tunable except the ``switching`` (its width
-is annealed, not tuned) and ``DEFAULT_FROZEN`` (the fuzzy approximator's rule structure); ``frozen``
-names more fields, or single entries (``"lam[2]"``). A gain without bounds is tuned as log g
-(positive by construction); one with ``bounds=(lo, hi)`` through a sigmoid, in log space when
-lo > 0 (``g = exp(log lo + (log hi − log lo) σ(θ))``), linearly otherwise. The optimiser acts on
+Gains. Every numeric field of the gains dataclass is tunable except the ``switching`` (not a
+gain), the structure the gains class declares (``jaxsmc.pytree.structure_field``: an
+approximator's centres, widths and input scales, an output limit; never tuned) and entries that
+are exactly 0 (no sign nor magnitude to scale); ``frozen`` names more fields, or single entries
+(``"lam[2]"``). ``GainSpace.describe()`` names every held field with its reason (the progress
+line, results.json's ``held``). A gain without bounds is tuned as g0·exp(θ): the log of its
+magnitude, its sign held — a positive gain stays positive, a negative one (an LQR surface's
+entry) negative, and none crosses 0, where a surface or a gain changes its nature; the step is
+relative, so one learning rate fits gains of any unit. One with ``bounds=(lo, hi)`` goes through
+a sigmoid, in log space when lo > 0 (``g = exp(log lo + (log hi − log lo) σ(θ))``), linearly
+otherwise (the way to tune a 0 entry or let a gain change sign). The optimiser acts on
 θ; ``optimizer`` is any optax ``GradientTransformation``, default
 ``chain(clip_by_global_norm(max_grad_norm), adam(learning_rate))`` with the learning rate a traced
 leaf (``inject_hyperparams``): one compiled update serves every rate.
 
-Smooth surrogate. During training every sign(s) of the law is ``tanh(s/ε)`` (``surrogate``), with ε
-annealed geometrically over the steps from ``eps[0]`` to ``eps[1]`` (default: the controller's own
-boundary-layer width down to 1/100 of it, where the sampled tanh law already behaves like the sign
-law on both plants: see docs/tuning.md). ε is a traced leaf, so annealing never recompiles. Every
-reported number — selection, validation, baseline — uses the **true** controller: the scenario's own
-switching (sign for the papers' laws).
+Smooth surrogate. During training every sign(s) of a sign law is ``tanh(s/ε)`` (``surrogate``),
+with ε annealed geometrically over the steps from ``eps[0]`` to ``eps[1]`` (default: the
+controller's own boundary-layer width down to 1/100 of it, where the sampled tanh law already
+behaves like the sign law on both plants: see docs/tuning.md). ε is a traced leaf, so annealing
+never recompiles. A law whose switching is already continuous (sat or tanh: the design, not a
+stand-in for sign) trains as deployed — its own switching at its own width — unless ``eps`` asks
+for a surrogate. Every reported number — selection, validation, baseline — uses the **true**
+controller: the scenario's own switching (sign for the papers' laws);
+``TuneResult.training_law()`` says what was trained and whether it is the deployed law.
 
 Gradients. One reverse pass per sample (vmapped, through the rollout's checkpointed scan: reverse
 memory O(√steps) per sample); the objective's gradient is assembled from the per-sample ones with
@@ -80,6 +89,7 @@ import optax
 
 from jaxsmc.analysis.montecarlo import check_run_size, prepare
 from jaxsmc.analysis.objectives import Objective, objective
+from jaxsmc.pytree import structure as pytree_structure
 from jaxsmc.sim.batch import run_batch, sample
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.rollout import rollout, state_dtype
@@ -94,14 +104,10 @@ __all__ = [
     "gain_space",
     "tuning_loss",
     "cma_es",
-    "DEFAULT_FROZEN",
     "FORMAT",
 ]
 
 FORMAT = "jaxsmc-tune/1"
-#: Fields that describe a law's structure rather than a gain: frozen unless ``frozen`` says
-#: otherwise (adaptive-sta's fuzzy rules: centres, widths and input scale).
-DEFAULT_FROZEN = ("centres", "widths", "scale")
 
 
 # -- the objective ------------------------------------------------------------------------------
@@ -243,13 +249,16 @@ class GainSpace:
     """The tunable entries of a gains dataclass as an unconstrained vector θ, relative to the
     gains it was built from (g0; θ = 0 is g0 exactly, with no rounding):
 
-    - ``log`` (kind 0): g = g0·exp(θ) — positive;
+    - ``log`` (kind 0): g = g0·exp(θ) — the log of the magnitude, the sign held (a positive gain
+      stays positive, a negative one negative: it never crosses 0);
     - ``log-sigmoid`` (kind 1, bounds lo > 0): log g = log g0 + (log hi − log lo)·(σ(θ+b) − σ(b)),
       b = logit of g0's place in [log lo, log hi] — inside (lo, hi);
     - ``sigmoid`` (kind 2, lo ≤ 0): g = g0 + (hi − lo)·(σ(θ+b) − σ(b)).
 
     ``fields``/``shapes``/``index``: the tunable fields and their tunable flat entries; per entry
-    ``kind``, ``low``/``high`` (bounds) and ``offset`` (b). Static and hashable.
+    ``kind``, ``low``/``high`` (bounds) and ``offset`` (b); ``frozen``: every field (or entry) of
+    the gains that is not tuned, each with its reason in ``reasons`` (``REASONS``). Static and
+    hashable.
     """
 
     fields: tuple
@@ -260,10 +269,26 @@ class GainSpace:
     high: tuple
     offset: tuple
     frozen: tuple = ()
+    reasons: tuple = ()
 
     @property
     def size(self) -> int:
         return len(self.kind)
+
+    def held(self) -> dict:
+        """{reason: [labels]} of what is not tuned, in field order."""
+        out: dict = {}
+        for label, why in zip(self.frozen, self.reasons):
+            out.setdefault(why, []).append(label)
+        return out
+
+    def describe(self) -> str:
+        """One line: how many entries are tuned and every field held, with why."""
+        tuned = _compact(self.names)
+        text = f"{self.size} gain{'s' if self.size != 1 else ''} tuned ({', '.join(tuned)})"
+        held = [f"{', '.join(_compact(labels))} ({REASONS[why]})" for why, labels in
+                self.held().items()]  # fmt: skip
+        return text + ("; held: " + "; ".join(held) if held else "")
 
     @property
     def names(self) -> tuple:
@@ -326,31 +351,80 @@ class GainSpace:
         return base.replace(**changes)
 
 
+#: Why a field (or entry) of the gains is not tuned (``GainSpace.reasons``).
+REASONS = {
+    "structure": "structure, declared by its gains class",
+    "frozen": "frozen on request",
+    "zero": "0: no sign nor magnitude to scale; --bound it to tune it linearly",
+    "static": "static settings",
+    "switching": "the law's switching, not a gain",
+    "other": "not numeric",
+}
+
+
+def _compact(labels) -> list[str]:
+    """``["c[0]", "c[1]", "c[2]", "k"]`` → ``["c[0..2]", "k"]`` (runs of one field's entries)."""
+    out, run = [], []
+
+    def close():
+        if run:
+            f, i0, i1 = run[0][0], run[0][1], run[-1][1]
+            out.append(f"{f}[{i0}]" if i0 == i1 else f"{f}[{i0}..{i1}]")
+            run.clear()
+
+    for label in labels:
+        m = _ENTRY.match(label)
+        if m and m.group(2) is not None:
+            f, i = m.group(1), int(m.group(2))
+            if run and (run[0][0] != f or run[-1][1] != i - 1):
+                close()
+            run.append((f, i))
+        else:
+            close()
+            out.append(label)
+    close()
+    return out
+
+
 def _numeric_fields(gains) -> list[tuple[str, np.ndarray]]:
+    return [(f, arr) for f, arr, why in _fields(gains) if why is None]
+
+
+def _fields(gains) -> list[tuple[str, np.ndarray | None, str | None]]:
+    """Every field of ``gains``: (name, float64 array or None, None when numeric, else the
+    ``REASONS`` key of why it is no gain to tune)."""
     out = []
     for f in dataclasses.fields(gains):
-        if f.metadata.get("static", False):
-            continue
         v = getattr(gains, f.name)
+        if f.metadata.get("static", False):
+            out.append((f.name, None, "static"))
+            continue
         if dataclasses.is_dataclass(v) or v is None or isinstance(v, (str, bool)):
+            out.append((f.name, None, "switching" if f.name == "switching" else "other"))
             continue
         arr = np.asarray(v)
         if arr.dtype.kind in "f" or (arr.dtype.kind in "iu" and arr.ndim == 0):
-            out.append((f.name, np.asarray(v, dtype=np.float64)))
+            out.append((f.name, np.asarray(v, dtype=np.float64), None))
+        else:
+            out.append((f.name, None, "other"))
     return out
 
 
 def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
-    """The ``GainSpace`` of ``gains``: every numeric field but those named in ``frozen`` (a field
-    or one entry, ``"lam[2]"``), ``DEFAULT_FROZEN`` (unless given bounds) and a field with an entry
-    ≤ 0 and no bounds (a log cannot hold it); ``bounds`` ({name: (lo, hi)}, a field or an entry)
-    are kept by a sigmoid. Refuses unknown names, bounds that do not hold the current value
-    strictly inside, bounds on a frozen gain, and a space with nothing left to tune."""
-    fields = _numeric_fields(gains)
+    """The ``GainSpace`` of ``gains``: every numeric field but the structure its class declares
+    (``jaxsmc.pytree.structure_field``: an approximator's rules, an output limit; never tuned),
+    those named in ``frozen`` (a field or one entry, ``"lam[2]"``) and entries that are exactly 0
+    without bounds (no sign nor magnitude to scale). An entry of either sign is tuned as
+    g0·exp(θ), its sign held; ``bounds`` ({name: (lo, hi)}, a field or an entry) keep it inside
+    by a sigmoid. Refuses unknown names, bounds that do not hold the current value strictly
+    inside, bounds on a frozen or structure gain, and a space with nothing left to tune."""
+    every = _fields(gains)
+    fields = [(f, arr) for f, arr, why in every if why is None]
     table = dict(fields)
     if not fields:
         raise ValueError(f"{type(gains).__name__} has no numeric gains to tune")
     cls = type(gains).__name__
+    structure = set(pytree_structure(gains))
 
     def parse(name, what):
         m = _ENTRY.match(str(name))
@@ -371,16 +445,28 @@ def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
 
     if isinstance(frozen, str):
         frozen = (frozen,)
-    held: dict[str, set] = {}
+    held: dict[tuple, str] = {}  # (field, entry) -> REASONS key
+    for f in structure & set(table):
+        held.update({(f, j): "structure" for j in range(table[f].size)})
     for name in frozen or ():
         f, i = parse(name, "frozen")
-        held.setdefault(f, set()).update(range(table[f].size) if i is None else {i})
-    bounded = {parse(name, "bounds")[0] for name in bounds or {}}
+        for j in range(table[f].size) if i is None else (i,):
+            held.setdefault((f, j), "frozen")
+    for name in bounds or {}:
+        f, i = parse(name, "bounds")
+        if f in structure:
+            raise ValueError(
+                f"bounds given for {name}, which {cls} declares structure (structure_field): "
+                "never tuned"
+            )
+    bounded = {(f, j) for f, i in (parse(n, "bounds") for n in bounds or {})
+               for j in (range(table[f].size) if i is None else (i,))}  # fmt: skip
     for f, arr in fields:
-        if f not in bounded and (f in DEFAULT_FROZEN or np.any(arr <= 0)):
-            held.setdefault(f, set()).update(range(arr.size))  # structure, or not log-able
+        for j, g in enumerate(arr.reshape(-1)):
+            if g == 0 and (f, j) not in bounded:
+                held.setdefault((f, j), "zero")  # g0·exp(θ) cannot leave 0
         integer = np.asarray(getattr(gains, f)).dtype.kind in "iu"
-        if integer and held.get(f, set()) != set(range(arr.size)):
+        if integer and (f, 0) not in held:
             raise ValueError(
                 f"{cls}.{f} is an integer ({arr.item():g}): a gradient cannot move it; give it as "
                 f"a float ({arr.item():g}.0) to tune it, or freeze it"
@@ -396,16 +482,27 @@ def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
             raise ValueError(f"bounds[{name!r}] must be finite with low < high, got {pair!r}")
         for j in range(table[f].size) if i is None else (i,):
             bnd[(f, j)] = (lo, hi)
-    names, shapes, index, kind, low, high, offset, frozen_out = [], [], [], [], [], [], [], []
-    for f, arr in fields:
+    names, shapes, index, kind, low, high, offset = [], [], [], [], [], [], []
+    frozen_out, reasons = [], []
+    for f, arr, why in every:
+        if why is not None:  # not a numeric field
+            frozen_out.append(f)
+            reasons.append(why)
+            continue
         flat = arr.reshape(-1)
-        idx = [j for j in range(flat.size) if j not in held.get(f, set())]
+        idx = [j for j in range(flat.size) if (f, j) not in held]
+        whole = {held.get((f, j)) for j in range(flat.size)}
+        if not idx and len(whole) == 1:  # the whole field, for one reason: named once
+            frozen_out.append(f)
+            reasons.append(whole.pop())
         for j in range(flat.size):
             label = f if arr.ndim == 0 else f"{f}[{j}]"
             if j not in idx:
                 if (f, j) in bnd:
                     raise ValueError(f"bounds given for {label}, which is frozen")
-                frozen_out.append(label)
+                if frozen_out[-1:] != [f]:
+                    frozen_out.append(label)
+                    reasons.append(held[(f, j)])
                 continue
             g = flat[j]
             if (f, j) in bnd:
@@ -424,12 +521,7 @@ def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
                     else (g - lo) / (hi - lo)
                 )
                 offset.append(math.log(u0) - math.log1p(-u0))
-            else:
-                if not g > 0:
-                    raise ValueError(
-                        f"{cls}.{label} = {g:g} is not > 0: tuned as log(gain) it must be "
-                        "positive; give it bounds=(low, high) or freeze it"
-                    )
+            else:  # g0·exp(θ): the sign held, the magnitude in log
                 kind.append(_LOG)
                 low.append(0.0)
                 high.append(0.0)
@@ -449,6 +541,7 @@ def gain_space(gains, frozen=(), bounds=None) -> GainSpace:
         tuple(high),
         tuple(offset),
         tuple(frozen_out),
+        tuple(reasons),
     )
 
 
@@ -532,6 +625,37 @@ def tuning_loss(sc, sampler, seed, indices, obj, space, surrogate="tanh", eps=No
         return obj.reduce(v, fail >= 0)
 
     return loss, jnp.zeros(space.size, dtype)
+
+
+def _law_text(sw, eps=None) -> str:
+    """The switching ``sw`` in words (``eps``: a width schedule (start, end) in its place)."""
+    if sw is None:
+        return "no switching terms"
+    if eps is not None:
+        a, b = (float(x) for x in eps)
+        width = f"ε = {a:.3g}" if a == b else f"ε {a:.3g} → {b:.3g} (annealed)"
+    elif sw.kind != "sign":
+        e = np.asarray(sw.eps, np.float64)
+        width = f"ε = {e.item():.3g}" if e.ndim == 0 else f"ε = {np.array2string(e, precision=3)}"
+    text = "sign(s)" if eps is None and sw.kind == "sign" else f"{sw.kind}(s/ε), {width}"
+    return text + (", implicit" if sw.discretization == "implicit" else "")
+
+
+def _training_law(gains, surrogate, schedule) -> dict:
+    """What the gradient steps trained and what every reported number deploys, and whether they
+    are the same law (``as_deployed``)."""
+    sw = gains.switching if _has_switching(gains) else None
+    deployed = _law_text(sw)
+    trained = deployed
+    if surrogate is not None and sw is not None:
+        trained = _law_text(sw.replace(kind=surrogate), (schedule[0], schedule[-1]))
+    same = trained == deployed
+    text = (
+        f"trained as deployed: {deployed}"
+        if same
+        else f"trained on {trained}; deployed (every reported number): {deployed}"
+    )
+    return {"trained": trained, "deployed": deployed, "as_deployed": same, "text": text}
 
 
 def _eps_default(gains) -> float:
@@ -666,6 +790,10 @@ class TuneResult:
     surrogate: str | None
     gains_baseline: object = None
 
+    def training_law(self) -> dict:
+        """The switching the gradient steps trained, the one deployed, whether they are one."""
+        return _training_law(self.gains_paper, self.surrogate, self.history["eps"] or [1.0])
+
     @property
     def improvement_pct(self) -> float:
         p, t = self.validation["paper"]["objective"], self.validation["tuned"]["objective"]
@@ -705,6 +833,8 @@ class TuneResult:
             "surrogate": self.surrogate,
             "tuned": list(self.space.names),
             "frozen": list(self.space.frozen),
+            "held": {REASONS[k]: v for k, v in self.space.held().items()},
+            "training_law": {k: v for k, v in self.training_law().items() if k != "text"},
             "val_objective_paper": self.validation["paper"]["objective"],
             "val_objective_tuned": self.validation["tuned"]["objective"],
             "val_objective_baseline": (
@@ -818,8 +948,9 @@ def tune(
     checked before any rollout (a foreign or earlier result folder is refused), locked while
     tuning, and gets ``results.json`` and ``gains.json``.
 
-    ``eps``: (start, end) of the surrogate's width (default: the controller's own width → 1/100
-    of it), a number (constant) or a function of the step. ``val_history``: validation samples
+    ``eps``: (start, end) of the surrogate's width (default: for a sign law the controller's own
+    width → 1/100 of it; a sat or tanh law trains as deployed, no surrogate), a number
+    (constant) or a function of the step. ``val_history``: validation samples
     scored at each selection score for the history (default min(n_val, 256); 0: none).
     ``progress``: True (lines on stderr), a function of a line, or None/False.
     ``baseline_rollouts``: the baseline's budget (default: the tuner's rollouts).
@@ -854,14 +985,20 @@ def tune(
         opt_text = getattr(optimizer, "__name__", type(optimizer).__name__)
     if surrogate not in (None, "tanh", "sat"):
         raise ValueError(f"surrogate must be 'tanh', 'sat' or None, got {surrogate!r}")
-    smooth = surrogate is not None and _has_switching(sc.gains)
     if eps is not None and not _has_switching(sc.gains):
         raise ValueError(
             f"eps (surrogate width) = {eps!r} would have no effect: {sc.controller.name} has no "
             "switching terms to smooth; leave it out"
         )
+    # Only the sign law needs a surrogate (its derivative is 0). A law whose switching is already
+    # continuous (sat, tanh: the design, not a stand-in for sign) trains as deployed, at its own
+    # width, unless eps= asks for a surrogate schedule.
+    as_deployed = not _has_switching(sc.gains) or (
+        sc.gains.switching.kind != "sign" and eps is None
+    )
+    smooth = surrogate is not None and not as_deployed
     eps0 = _eps_default(sc.gains)
-    schedule = _schedule((eps0, eps0 / 100) if eps is None else eps, steps)
+    schedule = _schedule(eps0 if as_deployed else (eps0, eps0 / 100) if eps is None else eps, steps)
     given = np.asarray(eps if eps is not None else (), dtype=float)  # both ends, used or not
     if not np.all(np.isfinite(schedule) & (schedule > 0)) or not np.all(
         np.isfinite(given) & (given > 0)
@@ -1023,9 +1160,11 @@ def _tune(sc, sampler, obj, space, optimizer, opt_text, seed, n_train, n_val, st
     if val_history:
         paper_val_hist = val_score(theta0)
         evals["val_true"].append(paper_val_hist)
-    _say(progress, f"tune {sc.name}/{sc.controller.name}: {space.size} gains, {obj.spec}, "
-                   f"{n_train} training samples, {steps} steps; paper's gains: training "
-                   f"objective {J_paper_train:.4g}")  # fmt: skip
+    law = _training_law(sc.gains, surrogate, schedule)
+    _say(progress, f"tune {sc.name}/{sc.controller.name}: {space.describe()}")
+    _say(progress, "  " + law["text"])
+    _say(progress, f"  {obj.spec}, {n_train} training samples, {steps} steps; paper's gains: "
+                   f"training objective {J_paper_train:.4g}")  # fmt: skip
     opt_state = optimizer.init(theta0)
     apply = jax.jit(
         lambda g, st, th: (lambda u, s: (optax.apply_updates(th, u), s))(

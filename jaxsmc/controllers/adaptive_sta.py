@@ -45,7 +45,13 @@ from jaxsmc.controllers import fuzzy, implicit
 from jaxsmc.controllers.smc import TASKS, default_switching, equivalent_term, sliding_surface
 from jaxsmc.controllers.super_twisting import reaching_law
 from jaxsmc.controllers.switching import Switching, switch
-from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass
+from jaxsmc.pytree import (
+    check_choice,
+    check_positive,
+    check_shape,
+    pytree_dataclass,
+    structure_field,
+)
 from jaxsmc.sim.system import Controller
 
 __all__ = [
@@ -63,7 +69,10 @@ N_INPUTS = 18  # Λ = [x1, x2, ẋ2, x1d, ẋ1d, ẍ1d], 3 each
 @pytree_dataclass
 class AdaptiveSTAGains:
     """c, λ, α (3,) as paper A §3; adaptation rates γ_P, γ_θ, γ_d (3,); fuzzy rules: ``centres``
-    (m, 18), ``widths`` (m,), input ``scale`` (18,); the ``switching`` that replaces sign(s)."""
+    (m, 18), ``widths`` (m,), input ``scale`` (18,) (structure: never tuned); the ``switching``
+    that replaces sign(s)."""
+
+    reads_observer = True  # its implicit law reconstructs the perturbation (switching.observer)
 
     c: jnp.ndarray
     lam: jnp.ndarray
@@ -71,9 +80,9 @@ class AdaptiveSTAGains:
     gamma_p: jnp.ndarray
     gamma_theta: jnp.ndarray
     gamma_d: jnp.ndarray
-    centres: jnp.ndarray
-    widths: jnp.ndarray
-    scale: jnp.ndarray
+    centres: jnp.ndarray = structure_field()
+    widths: jnp.ndarray = structure_field()
+    scale: jnp.ndarray = structure_field()
     switching: Switching = Switching()
 
     def validate(self):

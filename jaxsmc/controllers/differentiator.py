@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.controllers.switching import sig
-from jaxsmc.pytree import check_positive, pytree_dataclass, static_field
+from jaxsmc.pytree import check_positive, pytree_dataclass, static_field, structure_field
 from jaxsmc.sim.fusion import materialize
 
 __all__ = [
@@ -64,11 +64,12 @@ LAMBDA = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
 @pytree_dataclass
 class DifferentiatorGains:
     """Lipschitz constant ``L`` of f^(n) (a bound on |f^(n+1)|; a number or one per channel, a
-    leaf), the coefficients ``lam`` = (λ_0, …, λ_n) (a leaf of shape (n+1,)), and the static
-    ``order`` n and ``taylor`` (Livne-Levant Taylor terms in the Euler step)."""
+    leaf), the coefficients ``lam`` = (λ_0, …, λ_n) (a leaf of shape (n+1,); structure: Levant's
+    table, whose ratios make the differentiator converge, never tuned: ``L`` scales it), and the
+    static ``order`` n and ``taylor`` (Livne-Levant Taylor terms in the Euler step)."""
 
     L: Any
-    lam: Any
+    lam: Any = structure_field()
     order: int = static_field(1)
     taylor: bool = static_field(True)
 

@@ -153,6 +153,8 @@ class SOSMCGains(_Surface):
     """Super-twisting SOSMC (eqs. (17)-(19)): k11, k21 (|s|^½ terms) and k12, k22 (∫sign terms),
     all > 0; ``switching`` of sign(s)."""
 
+    reads_observer = True  # its implicit law reconstructs the perturbation (switching.observer)
+
     k11: float
     k12: float
     k21: float
@@ -203,6 +205,8 @@ class ASMCGains(_Surface):
 class ASOSMCGains(_Surface):
     """ASOSMC (eqs. (22)-(23), adaptive law (38)): super-twisting gains k11, k12, k21, k22 > 0 and
     adaptation gains γ1..γ8 > 0; ``switching`` of sign(s)."""
+
+    reads_observer = True  # its implicit law reconstructs the perturbation (switching.observer)
 
     k11: float
     k12: float

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.pytree import check_nonnegative, check_shape, pytree_dataclass
+from jaxsmc.pytree import check_nonnegative, check_shape, pytree_dataclass, structure_field
 from jaxsmc.sim.system import Controller
 
 __all__ = [
@@ -100,13 +100,14 @@ def reference(t, x, table: GuidanceTable) -> GuidanceRef:
 @pytree_dataclass
 class GuidanceGains:
     """``k_scale`` multiplies K (1: the LQR design, 0: open-loop nominal); corrections limited to
-    ``max_dalpha``, ``max_dsigma`` (rad); α command kept in [``alpha_min``, ``alpha_max``] (rad)."""
+    ``max_dalpha``, ``max_dsigma`` (rad); α command kept in [``alpha_min``, ``alpha_max``] (rad).
+    The limits are structure (a specification of the command, never tuned)."""
 
     k_scale: Any = 1.0
-    max_dalpha: Any = float(np.deg2rad(10.0))
-    max_dsigma: Any = float(np.deg2rad(30.0))
-    alpha_min: Any = 0.0
-    alpha_max: Any = float(np.deg2rad(45.0))
+    max_dalpha: Any = structure_field(float(np.deg2rad(10.0)))
+    max_dsigma: Any = structure_field(float(np.deg2rad(30.0)))
+    alpha_min: Any = structure_field(0.0)
+    alpha_max: Any = structure_field(float(np.deg2rad(45.0)))
 
     def validate(self):
         for name in ("k_scale", "max_dalpha", "max_dsigma", "alpha_min"):

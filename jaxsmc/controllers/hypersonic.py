@@ -75,6 +75,7 @@ from jaxsmc.pytree import (
     check_shape,
     pytree_dataclass,
     static_field,
+    structure_field,
 )
 from jaxsmc.sim.linalg import inv3, mtv, mv
 from jaxsmc.sim.system import Controller
@@ -180,8 +181,8 @@ def _check_common(g, adapt):
 class _NNGains:
     """Inner/outer-loop gains k1, k2, c, adaptation rates Γ and σ-modification constants σ of
     eqs. (27), (43) (one pair per estimate: Θ̂η, Ŵ_A, ξ̂η, Θ̂ω, Ŵ_B, ξ̂ω, ϑ̂), the widths ε_ξ,η,
-    ε_ξ,ω of φ, the RBF networks (centres (9, 3) and (9, 6), widths (9,), input scales), and the
-    command filter (ω_n rad/s, ζ) that gives ω̇_v."""
+    ε_ξ,ω of φ, the RBF networks (centres (9, 3) and (9, 6), widths (9,), input scales: structure,
+    never tuned), and the command filter (ω_n rad/s, ζ) that gives ω̇_v."""
 
     k1: float
     k2: float
@@ -202,12 +203,12 @@ class _NNGains:
     sigma_vartheta: float
     eps_xi_eta: float
     eps_xi_omega: float
-    centres_eta: jnp.ndarray
-    widths_eta: jnp.ndarray
-    centres_omega: jnp.ndarray
-    widths_omega: jnp.ndarray
-    scale_eta: jnp.ndarray
-    scale_omega: jnp.ndarray
+    centres_eta: jnp.ndarray = structure_field()
+    widths_eta: jnp.ndarray = structure_field()
+    centres_omega: jnp.ndarray = structure_field()
+    widths_omega: jnp.ndarray = structure_field()
+    scale_eta: jnp.ndarray = structure_field()
+    scale_omega: jnp.ndarray = structure_field()
     filter_wn: float
     filter_zeta: float
 
@@ -299,7 +300,7 @@ class ANNCGains(_NNGains):
 @pytree_dataclass
 class MRACGains:
     """MRAC: k1, k2, the reference-model rate a_m (1/s), Γ and σ of Θ̂η, Ŵ_A, Θ̂ω, Ŵ_B, the
-    regressors' input scales and the command filter."""
+    regressors' input scales (structure, never tuned) and the command filter."""
 
     k1: float
     k2: float
@@ -312,8 +313,8 @@ class MRACGains:
     sigma_w_a: float
     sigma_theta_omega: float
     sigma_w_b: float
-    scale_eta: jnp.ndarray
-    scale_omega: jnp.ndarray
+    scale_eta: jnp.ndarray = structure_field()
+    scale_omega: jnp.ndarray = structure_field()
     filter_wn: float
     filter_zeta: float
 

@@ -42,6 +42,8 @@ class STAGains:
     """Surface slope ``c``, super-twisting gains ``lam`` (λ) and ``alpha`` (α), one per channel,
     and the ``switching`` that replaces sign(s) in both terms."""
 
+    reads_observer = True  # its implicit law reconstructs the perturbation (switching.observer)
+
     c: jnp.ndarray
     lam: jnp.ndarray
     alpha: jnp.ndarray

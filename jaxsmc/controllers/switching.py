@@ -23,6 +23,11 @@ annealed, dispersed, batched and differentiated; changing it never recompiles).
 |s|^p sign(s) term, integral terms (ν̇ = −α sign(s), ż = sign(s)) included. ``with_switching``
 sets the switching of any sliding-mode gains.
 
+``unread(gains)`` lists the switching fields the law does not read — ``eps`` of the sign law,
+``observer`` outside the implicit super-twisting laws (a gains class whose implicit law has the
+predictor says so with the class attribute ``reads_observer = True``) — so that a setting of one
+is refused rather than run without effect.
+
 ``jnp.sqrt(|s|)`` has an infinite derivative at 0 and ``s / |s|`` is 0/0; under ``jax.grad`` either
 poisons a whole batch with NaN. The "double where" in ``sig`` keeps the untaken branch's argument
 away from the singularity, so both the value and the gradient stay finite at s = 0.
@@ -53,6 +58,7 @@ __all__ = [
     "switch",
     "sig",
     "with_switching",
+    "unread",
 ]
 
 #: The switching laws ``Switching.kind`` accepts.
@@ -152,6 +158,39 @@ def sig(s, p, sw: Switching = SIGN):
     """|s|^p · switch(s, sw): the |s|^p sign(s) term of super-twisting laws (sig(s)^p for the
     default sign switching); finite value and gradient at s = 0 for p > 0."""
     return _abs_pow(s, p) * switch(s, sw)
+
+
+def unread(gains, prefix: str = "gains") -> dict[str, str]:
+    """{path: why} of the switching fields of ``gains`` (nested gains included, e.g. a cascade's
+    loops) that the law does not read: ``eps`` under ``"sign"``; ``observer`` unless the
+    discretization is implicit and the gains class declares ``reads_observer = True`` (the
+    implicit super-twisting laws' predictor). Paths as ``--set`` writes them
+    (``gains.switching.eps``)."""
+    if not dataclasses.is_dataclass(gains):
+        return {}
+    out = {}
+    for f in dataclasses.fields(gains):
+        v, path = getattr(gains, f.name), f"{prefix}.{f.name}"
+        if isinstance(v, Switching):
+            law = type(gains).__name__
+            if v.kind == "sign":
+                out[f"{path}.eps"] = (
+                    f"the sign law of {law} has no width (eps is read by sat and tanh: set "
+                    "switching=sat or tanh too)"
+                )
+            if v.discretization != "implicit":
+                out[f"{path}.observer"] = (
+                    f"{law}'s switching is explicit, and only an implicit super-twisting law "
+                    "reads the observer (set discretization=implicit too)"
+                )
+            elif not getattr(type(gains), "reads_observer", False):
+                out[f"{path}.observer"] = (
+                    f"the implicit law of {law} has no observer (only the implicit "
+                    "super-twisting laws reconstruct the perturbation)"
+                )
+        elif dataclasses.is_dataclass(v):
+            out.update(unread(v, path))
+    return out
 
 
 def with_switching(

@@ -29,6 +29,7 @@ __all__ = [
     "settings",
     "registered",
     "describe",
+    "check_read",
     "Entry",
     "SCALAR_SETTINGS",
     "TREE_SETTINGS",
@@ -119,6 +120,7 @@ def get(name: str, controller: str | None = None, **overrides) -> Scenario:
         sc = apply_gains(sc, gains)
     for key, value in overrides.items():
         sc = override(sc, key, value)
+    check_read(sc, overrides, gains)
     if any(k.split(".")[-1] == "faults" or ".faults." in k for k in overrides):
         from jaxsmc.pytree import InputWarning
 
@@ -375,6 +377,65 @@ def override(sc: Scenario, key: str, value) -> Scenario:
     ):
         return _set(sc, f"params.{key}", value, full=key)
     raise _unknown(sc, key, "not a scenario setting nor a plant parameter")
+
+
+def check_read(sc: Scenario, keys=(), gains=None) -> None:
+    """Refuse a setting that ``sc``'s law does not read (``jaxsmc.controllers.switching.unread``):
+    one of ``keys`` (the settings given: ``switching_eps`` under the sign law,
+    ``gains.switching.observer`` under an explicit one), or a field of the gains file ``gains``
+    (a ``TunedGains``) that holds a value other than the controller's default there (a sign law's
+    file carries the default width, as the default gains do, for a later ``switching=tanh``)."""
+    from jaxsmc.controllers.switching import Switching, unread
+
+    unused = unread(sc.gains)
+    if not unused:
+        return
+    widths = [p for p in _tree_paths(sc.gains, "gains", Switching) if p.endswith(".eps")]
+    for key in keys:
+        targets = widths if key == "switching_eps" else [key.split("[")[0]]
+        if targets and all(t in unused for t in targets):
+            label = f"{key}={_value_text(keys[key])}" if isinstance(keys, dict) else key
+            raise ValueError(f"setting {label} has no effect: {unused[targets[0]]}")
+    if gains is None or not hasattr(gains, "source"):
+        return
+    default = sc.controller.default_gains(sc.task)
+    for path, why in unused.items():
+        mine, theirs = _at(gains.gains, path), _at(default, path)
+        same = (mine is None) == (theirs is None) and (
+            mine is None or np.array_equal(np.asarray(mine, float), np.asarray(theirs, float))
+        )
+        if not same:
+            raise ValueError(
+                f"gains file {gains.source}: {path} = {_value_text(mine)} has no effect: {why}; "
+                "leave it null in the file"
+            )
+
+
+def _value_text(v) -> str:
+    try:
+        return _text(v)
+    except (TypeError, ValueError):
+        return repr(v)
+
+
+def _tree_paths(obj, prefix: str, kind) -> list[str]:
+    """Dotted paths of the fields of ``obj`` (nested dataclasses) that hold a ``kind``, with their
+    own fields: ``gains.switching.eps``, ``gains.inner.switching.eps``."""
+    out = []
+    for f in dataclasses.fields(obj) if dataclasses.is_dataclass(obj) else ():
+        v, path = getattr(obj, f.name), f"{prefix}.{f.name}"
+        if isinstance(v, kind):
+            out += [f"{path}.{g.name}" for g in dataclasses.fields(v)]
+        elif dataclasses.is_dataclass(v):
+            out += _tree_paths(v, path, kind)
+    return out
+
+
+def _at(obj, path: str):
+    """The value at the dotted ``path`` (its first part names ``obj``), None where it is not."""
+    for part in path.split(".")[1:]:
+        obj = getattr(obj, part, None)
+    return obj
 
 
 def registered(sc: Scenario) -> Scenario | None:
