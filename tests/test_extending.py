@@ -198,3 +198,97 @@ def test_dispersion_entries_that_cannot_work_are_refused():
         ignored.validate(sc)
     with pytest.raises(ValueError, match="x0 must be floating point"):
         sc.replace(x0=jnp.asarray([1, 0])).validate()
+
+
+# -- the guide's lines on the dispersion and the tuner (issue 29, item 17) ---------------------
+def test_guide_tied_in_scale_mode_writes_the_same_factor():
+    """docs/extending.md: with mode="scale", tied=("model.b",) on params.b gives each path its own
+    nominal × the same factor, keeping their ratio, not their value."""
+    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+    from jaxsmc.sim.batch import sample
+
+    disp = Dispersion(
+        (Uncertain("params.b", "uniform", 0.8, 1.2, mode="scale", tied=("model.b",)),)
+    )
+    sc = byo.nominal().replace(params=byo.DIParams(b=1.3))
+    disp.validate(sc)
+    for i in range(4):
+        s, inputs = sample(sc, disp, jax.random.PRNGKey(0), i)
+        f = np.float32(inputs["params.b"])
+        assert 0.8 <= f <= 1.2
+        assert np.float32(s.params.b) == np.float32(1.3) * f
+        assert np.float32(s.model.b) == f  # model.b's nominal is 1: the factor, not 1.3·f
+
+
+def test_guide_finish_derives_a_parameter_from_the_drawn_ones():
+    """docs/extending.md's finish(sc, values) -> sc: J = m l² follows every draw of m and l;
+    dispersing J as well is refused (the hook overwrites it)."""
+    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+    from jaxsmc.pytree import pytree_dataclass
+    from jaxsmc.sim.batch import sample
+    from jaxsmc.sim.system import Plant
+
+    @pytree_dataclass
+    class PendParams:
+        mass: float = 1.0
+        length: float = 0.5
+        inertia: float = 0.25
+
+    plant = Plant(
+        "rotor",
+        lambda t, x, u, p: jnp.stack([x[1], u[0] / p.inertia]),
+        lambda x, r, p: x[:1],
+        state_names=("angle", "rate"),
+        error_names=("angle",),
+    )
+    hold = Controller(
+        "hold",
+        init=lambda g, m, t, y, r: (),
+        step=lambda g, m, s, t, y, r, dt: (jnp.zeros((1,), y.dtype), s),
+        gains_type=type(None),
+        default_gains=lambda task="": None,
+    )
+    sc = Scenario(params=PendParams(), model=PendParams(), gains=None, ref_params=None,
+                  x0=jnp.asarray([0.1, 0.0]), name="rotor", plant=plant, controller=hold,
+                  reference=lambda t, x, rp: jnp.zeros(1), t_final=0.1, dt=0.01,
+                  controllers=(("hold", hold),))  # fmt: skip
+    seen = []
+
+    def finish(sc, values):  # J = m l², whatever m and l were drawn
+        seen.append(set(values))
+        p = sc.params
+        return sc.replace(params=p.replace(inertia=p.mass * p.length**2))
+
+    entries = (
+        Uncertain("params.mass", "uniform", 0.9, 1.1, mode="scale"),
+        Uncertain("params.length", "uniform", 0.95, 1.05, mode="scale"),
+    )
+    disp = Dispersion(entries, finish=finish)
+    disp.validate(sc)
+    draws = jax.jit(jax.vmap(lambda i: sample(sc, disp, jax.random.PRNGKey(1), i)[0].params))(
+        jnp.arange(8)
+    )
+    assert seen[-1] == {"params.mass", "params.length"}  # every entry's value, by path
+    m, length, inertia = (np.asarray(getattr(draws, f)) for f in ("mass", "length", "inertia"))
+    assert np.ptp(m) > 0 and np.ptp(length) > 0
+    np.testing.assert_allclose(inertia, m * length**2, rtol=1e-6)
+    both = Dispersion((*entries, Uncertain("params.inertia", "uniform", 0.2, 0.3)), finish=finish)
+    with pytest.raises(ValueError, match="params.inertia .*finish hook overwrites it"):
+        both.validate(sc)
+
+
+@pytest.mark.slow
+def test_guide_a_tanh_by_design_law_trains_as_deployed():
+    """docs/extending.md: the guide's SMC with Switching("tanh", 0.05) as its gains' switching is
+    tuned as that very law (every step at ε = 0.05, said in the summary); the same law with the
+    sign switching trains on an annealed surrogate, and the summary says the two laws differ."""
+    from jaxsmc.controllers.switching import Switching
+
+    sc = js.scenarios.get(byo.NAME, controller="smc", t_final=0.2)
+    kw = dict(n_train=2, n_val=2, steps=2, baseline=None, progress=False, val_history=0)
+    res = js.tune(sc.replace(gains=byo.SMCGains(switching=Switching("tanh", 0.05))), **kw)
+    assert res.history["eps"] == [0.05, 0.05] and res.training_law()["as_deployed"]
+    assert "trained as deployed: tanh(s/ε), ε = 0.05" in res.headline()
+    res = js.tune(sc, **kw)  # SMCGains' own switching: sign
+    assert not res.training_law()["as_deployed"]
+    assert "; deployed (every reported number): sign(s)" in res.headline()

@@ -25,12 +25,13 @@ from jaxsmc.analysis.gains_io import load_gains, save_gains
 from jaxsmc.pytree import structure
 
 # A user's plant: ẍ = u + d sin(3t), an LQR-like state feedback u = K·(e, ė) (negative entries)
-# plus a feed-forward gain ff (0 here) and a tanh reaching term whose tanh is the design.
+# plus a feed-forward gain ff (0 here) and a tanh reaching term whose tanh is the design, the
+# command limited to ±u_max (an output limit: structure, as docs/extending.md declares it).
 USER_MODULE = """
 import jax, jax.numpy as jnp
 from jaxsmc.analysis.dispersion import Dispersion, Uncertain
 from jaxsmc.controllers.switching import Switching, switch
-from jaxsmc.pytree import pytree_dataclass
+from jaxsmc.pytree import pytree_dataclass, structure_field
 from jaxsmc.scenarios import register
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Controller, Plant
@@ -47,13 +48,14 @@ class G:
     c: float = 2.0
     k: float = 0.5
     ff: float = 0.0
+    u_max: float = structure_field(5.0)
     switching: Switching = Switching("tanh", 0.05)
 
 
 def step(g, m, st, t, y, r, dt):
     e, de = y[0] - r[0], y[1]
     u = g.K[0] * e + g.K[1] * de - g.k * switch(de + g.c * e, g.switching) + g.ff * r[0]
-    return jnp.stack([u]), st
+    return jnp.stack([jnp.clip(u, -g.u_max, g.u_max)]), st
 
 
 PLANT = Plant("user-di", lambda t, x, u, p: jnp.stack([x[1], u[0] + p.d * jnp.sin(3 * t)]),
@@ -109,7 +111,8 @@ def _tune_user(folder, *extra):
 def test_cli_tune_signed_gains_held_fields_and_the_law_trained(user):
     """The user's LQR-like feedback K = [-2, -3] is tuned in log magnitude, its sign held (it
     had been frozen without a word, the summary saying "3 gains"); the 0 feed-forward gain is
-    held and named with its reason (progress line, printed summary, results.json). The law is
+    held and named with its reason (progress line, printed summary, results.json), and so is the
+    output limit u_max, declared structure_field as docs/extending.md says. The law is
     tanh(s/0.05) by design: every step trains that very law (it had been annealed to 5e-4, a
     near-sign law, and deployed at 0.05); under the sign switching the surrogate is trained and
     the output says the two differ."""
@@ -119,8 +122,11 @@ def test_cli_tune_signed_gains_held_fields_and_the_law_trained(user):
     assert np.all(K < 0) and not np.allclose(K, [-2.0, -3.0])
     line = "4 gains tuned (K[0..1], c, k); held: ff (0: no sign nor magnitude to scale"
     assert line in r.stdout and line in r.stderr
+    assert "u_max (structure, declared by its gains class)" in r.stdout
     assert "switching (the law's switching, not a gain)" in r.stdout
-    assert res["held"] == {T.REASONS["zero"]: ["ff"], T.REASONS["switching"]: ["switching"]}
+    assert res["held"] == {T.REASONS["zero"]: ["ff"], T.REASONS["structure"]: ["u_max"],
+                           T.REASONS["switching"]: ["switching"]}  # fmt: skip
+    assert res["gains_final"]["u_max"] == 5.0
     assert res["history"]["eps"] == [0.05] * 3 and res["surrogate"] is None
     law = res["training_law"]
     assert law == {"trained": "tanh(s/ε), ε = 0.05", "deployed": "tanh(s/ε), ε = 0.05",
