@@ -989,11 +989,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser(
         "tune",
         help="tune a controller's gains by gradient over dispersed samples; held-out check",
-        description="Tune the controller's gains with optax through the closed loop (smooth "
-        "surrogate of every sign term, annealed) on training samples of the scenario's "
-        "dispersion, then compare the paper's, the tuned and a CMA-ES baseline's gains on "
-        "validation samples the tuner never saw (true controller). Writes DIR/results.json and "
-        "DIR/gains.json (read by `simulate`/`montecarlo --gains`). See docs/tuning.md.",
+        description="Tune the controller's gains with optax through the closed loop (a sign "
+        "law on an annealed smooth surrogate, a tanh or sat law as deployed) on training samples "
+        "of the scenario's dispersion, then compare the paper's, the tuned and a CMA-ES "
+        "baseline's gains on validation samples the tuner never saw (true controller). Every "
+        "diverged sample costs one fixed penalty; the summary gives each gain set's divergence "
+        "and success rate with its interval, and tuned gains that diverge more often than the "
+        "paper's are reported as a regression. Writes DIR/results.json and DIR/gains.json (read "
+        "by `simulate`/`montecarlo --gains`); Ctrl-C keeps the finished steps for --resume. See "
+        "docs/tuning.md.",
     )
     common(sp)
     sp.add_argument(
@@ -1020,7 +1024,11 @@ def build_parser() -> argparse.ArgumentParser:
         "cvar95:iae+0.1*tv_rate (default cvar95:iae)",
     )
     sp.add_argument(
-        "--lr", type=float, default=0.1, help="Adam learning rate on log-gains (default 0.1)"
+        "--lr",
+        type=float,
+        default=0.1,
+        help="Adam learning rate on θ: each gain's log-magnitude, a bounded one's sigmoid argument "
+        "(default 0.1)",
     )
     sp.add_argument(
         "--eps",
@@ -1059,24 +1067,29 @@ def build_parser() -> argparse.ArgumentParser:
         "--failure-penalty",
         type=float,
         metavar="V",
-        help="what a diverged sample counts as, in objective units (default: 10 × the worst "
-        "healthy value of the starting gains' training batch, fixed for the whole tuning)",
+        help="what a diverged sample counts as, in objective units (each term over its mean "
+        "under the starting gains; default: 10 × the worst healthy value of the starting gains' "
+        "training batch, fixed for the whole tuning)",
     )
     sp.add_argument(
         "--select",
         choices=("fewest-failures", "objective"),
         default="fewest-failures",
-        help="the best iterate: fewest diverged training samples first, then the objective "
-        "(default), or the objective alone (may trade healthy samples for failures)",
+        help="the best iterate, and the baseline's pick: fewest diverged training samples "
+        "first, then the objective (default), or the objective alone (may trade healthy samples "
+        "for failures)",
     )
     sp.add_argument(
         "--out",
         metavar="DIR",
-        help="write results.json and gains.json here, and keep the finished steps while tuning "
-        "(default: print only)",
+        help="write results.json and gains.json here, and keep the finished steps in "
+        "DIR/tune_state.json while tuning (default: print only)",
     )
     sp.add_argument(
-        "--resume", action="store_true", help="continue the interrupted tuning in --out"
+        "--resume",
+        action="store_true",
+        help="continue the interrupted tuning kept in --out (the same arguments; another "
+        "tuning is refused, naming what differs)",
     )
     sp.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     sp.set_defaults(fn=cmd_tune)

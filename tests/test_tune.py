@@ -251,6 +251,7 @@ def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
     for key in ("val_objective_paper", "val_objective_tuned", "val_objective_baseline",
                 "improvement_pct", "rollouts_used", "objective", "gains_tuned"):  # fmt: skip
         assert key in res, key
+    assert res["versions"]["jax"] == jax.__version__ and "jaxlib" in res["versions"]
     gains = json.loads((out / "gains.json").read_text())
     assert gains["controller"] == "smc"
     # the file's re-check command repeats the settings the tuning ran with

@@ -18,9 +18,11 @@ samples. Overfitting to those samples is exactly what the held-out validation me
 Objective (``TuneObjective``, spec ``"cvar95:iae+0.1*tv_rate"`` or ``"mean:iae"``): per sample a
 weighted sum of metrics (each summed over its components, ``peak[0]`` for one), each term divided
 by its mean over the training batch under the paper's gains (so weights are dimensionless and the
-paper's gains score ~1 on a mean objective); a diverged sample counts as the failure penalty of
-``jaxsmc.analysis.objectives.Objective.penalised`` (10 × the worst healthy value; failures never
-pay); then the mean or CVaR_α (mean of the worst ⌈(1−α)n⌉ samples, as ``reporting.stats.cvar``).
+paper's gains score ~1 on a mean objective); a diverged sample counts as one fixed penalty
+(failures never pay): 10 × the worst healthy value of the starting gains' training batch, fixed
+once for every candidate of the tuning (``TuneObjective.fixed``), or a stated constant
+(``failure=``); then the mean or CVaR_α (mean of the worst ⌈(1−α)n⌉ samples, as
+``reporting.stats.cvar``).
 
 Gains. Every numeric field of the gains dataclass is tunable except the ``switching`` (not a
 gain), the structure the gains class declares (``jaxsmc.pytree.structure_field``: an
@@ -55,7 +57,10 @@ objective is non-finite, is skipped — never applied — and reported (``TuneRe
 
 Selection. Every ``eval_every`` steps (and after the last) the current gains are scored with the
 true controller on the training batch; the result is the best of these iterates, the paper's
-gains included (training data only: the validation samples never choose anything).
+gains included (training data only: the validation samples never choose anything): the fewest
+diverged training samples first, then the lowest objective (``selection="objective"``: the
+objective alone). A start on which every training sample diverges is refused; a step after which
+every one diverges is halved until one holds (``TuneResult.backtracked``).
 
 Rollout budget: ``n_train`` per gradient step (a reverse pass counts as one rollout, though it
 costs ~4-6 forward ones: ``TuneResult.timings`` says how long each took), plus ``n_train`` per
@@ -65,8 +70,10 @@ the same training batch) gets exactly that many rollouts.
 
 Held-out result (``TuneResult.validation``): the objective of the paper's, the tuned (and the
 final iterate's, and the baseline's) gains on the validation samples, each with a bootstrap
-interval, and the paired difference tuned − paper on common random numbers (the same samples:
-bootstrap of the difference and the per-sample paired mean).
+interval and its divergence (and success) rate with a Wilson interval, and the paired difference
+tuned − paper on common random numbers (the same samples: bootstrap of the difference and the
+per-sample paired mean). Tuned gains that diverge on more validation samples than the paper's are
+a ``regression`` whatever the objective says (``improvement_pct`` NaN).
 """
 
 from __future__ import annotations
@@ -96,6 +103,7 @@ from jaxsmc.sim.batch import run_batch, sample
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.rollout import rollout, state_dtype
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.version import versions
 
 __all__ = [
     "tune",
@@ -970,6 +978,7 @@ class TuneResult:
         }
         return {
             "format": FORMAT,
+            "versions": versions(),  # what the numbers were computed with, as a study's manifest
             "scenario": sc.name,
             "controller": sc.controller.name,
             "plant": sc.plant.name,
