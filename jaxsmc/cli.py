@@ -996,8 +996,8 @@ def build_parser() -> argparse.ArgumentParser:
         "diverged sample costs one fixed penalty; the summary gives each gain set's divergence "
         "and success rate with its interval, and tuned gains that diverge more often than the "
         "paper's are reported as a regression. Writes DIR/results.json and DIR/gains.json (read "
-        "by `simulate`/`montecarlo --gains`); Ctrl-C keeps the finished steps for --resume. See "
-        "docs/tuning.md.",
+        "by `simulate`/`montecarlo --gains`); with --out, Ctrl-C keeps the finished steps for "
+        "--resume. See docs/tuning.md.",
     )
     common(sp)
     sp.add_argument(
