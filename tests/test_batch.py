@@ -162,6 +162,7 @@ _DEVICE_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("devices", [2, 4])
 def test_sharded_equals_single_device(tmp_path, devices):
     script = tmp_path / "run.py"

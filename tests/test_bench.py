@@ -16,6 +16,8 @@ import pytest
 
 from benchmarks import harness, reference_lv
 
+pytestmark = pytest.mark.slow  # the long tier: end-to-end (make test-long)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

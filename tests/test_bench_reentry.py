@@ -12,6 +12,8 @@ import pytest
 from benchmarks import harness
 from benchmarks import reference_reentry as ref
 
+pytestmark = pytest.mark.slow  # the long tier: end-to-end (make test-long)
+
 LOOP = harness.LOOPS["reentry"]
 
 

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 
 def _cli(*args, timeout=600):
@@ -57,6 +58,7 @@ def test_simulate_writes_json_and_plot(tmp_path):
     assert png.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_long_simulate_shows_its_steps_unless_quiet():
     args = [sys.executable, "-m", "jaxsmc.cli", "simulate", "flexarm-regulation"]
     args += ["--set", "t_final=20", "--log-every", "1000"]
@@ -68,6 +70,7 @@ def test_long_simulate_shows_its_steps_unless_quiet():
     assert quiet.stdout == shown.stdout  # the same run
 
 
+@pytest.mark.slow
 def test_montecarlo_report_and_resume(tmp_path):
     out = tmp_path / "mc"
     args = [
@@ -121,6 +124,7 @@ def test_montecarlo_report_and_resume(tmp_path):
     assert a["fail_step"].shape == (6,)
 
 
+@pytest.mark.slow
 def test_montecarlo_progress_and_envelopes_as_typed(tmp_path):
     """The bar moves within a chunk (1/3, 2/3 before 3/3: the rollout's ticks); --envelope N: the
     plan line and stderr say what the report runs again, and its bar moves too (the logged

@@ -18,6 +18,7 @@ def _scenario():
     return js.scenarios.get(NAME, t_final=0.3)
 
 
+@pytest.mark.slow
 def test_sample_i_is_the_same_in_every_entry_point():
     """Monte Carlo, compare, sensitivity and worst case meet the same sample i: the same inputs
     bit for bit and the same sensor-noise stream. (Sensitivity and worst case run the sample in a

@@ -34,6 +34,7 @@ def _arm(t_final=0.05, fast=True, controller="asosmc"):
     return sc, scenarios.sampler("flexarm-tracking")
 
 
+@pytest.mark.slow
 def test_chunked_blocks_bit_identical_to_single_blocks():
     """A run of CHUNKS aligned blocks goes in one lax.map call; each block meets the same code."""
     sc, samp = _arm(controller="smc")
@@ -247,6 +248,7 @@ def _fast_option_reaches_the_program_and_stays_close(name):
     _fast_close_to_plain_and_block_invariant(sc, plain, samp, 16, 1e-4, alone=5)
 
 
+@pytest.mark.slow
 def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():
     """The launch vehicle's float32 fast path (its default) against ``fast_math=False``: the
     attitude trig and the bias faults within the polynomial's bound; the option reaches the
@@ -271,6 +273,7 @@ def test_lv_fast_math_close_to_jnp_trig_and_block_invariant():
     _fast_option_reaches_the_program_and_stays_close("lv-multi-fault")
 
 
+@pytest.mark.slow
 def test_hsv_fast_math_close_to_jnp_trig_and_block_invariant():
     """The hypersonic plant's float32 fast path (its default: sincos into a buffer per stage)
     against ``fast_math=False``: the shared trig within the polynomial's bound; the option reaches
@@ -335,6 +338,7 @@ def test_sincos_within_its_stated_error_over_its_range():
     np.testing.assert_allclose(dc, -np.sin(np.asarray(x, np.float64)), atol=2e-6)
 
 
+@pytest.mark.slow
 def test_rlv_fast_math_close_to_jnp_trig_and_block_invariant():
     """The RLV plant's polynomial sin/cos (its default) against ``fast_math=False`` (jnp.sin,
     jnp.cos): the plant's shared trig within the polynomial's bound on states with wide angles;

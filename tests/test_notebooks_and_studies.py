@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the long tier: end-to-end (make test-long)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

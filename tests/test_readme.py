@@ -5,6 +5,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # the long tier: end-to-end (make test-long)
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The sizes of the example scaled down for the test (what is replaced must be there).
 SMALL = {

@@ -10,6 +10,9 @@ import textwrap
 import time
 
 import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow  # the long tier: end-to-end (make test-long)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTS = os.path.dirname(os.path.abspath(__file__))
