@@ -174,12 +174,12 @@ def _numpy_dynamics(t, x, u, p):
 def test_faulted_closed_loop_agrees_with_solve_ivp():
     """adaptive-sta through bias, lock-in-place and loss faults: the rollout (RK4, 1 ms, ZOH) and
     DOP853 at rtol 1e-12 on each held-input interval give the same trajectory."""
-    faults = lv.FaultSchedule.of(
-        lv.bias("core1", deg=-1.0, onset=0.05),
-        lv.stuck("booster4", onset=0.1),
-        lv.loss("booster2", efficiency=0.5, onset=0.15),
-    )
-    with jax.enable_x64(True):
+    with jax.enable_x64(True):  # the faults built in float64 too: onsets exact, not float32's
+        faults = lv.FaultSchedule.of(
+            lv.bias("core1", deg=-1.0, onset=0.05),
+            lv.stuck("booster4", onset=0.1),
+            lv.loss("booster2", efficiency=0.5, onset=0.15),
+        )
         sc = lvs.multi_fault().replace(t_final=0.25)
         sc = sc.replace(params=sc.params.replace(faults=faults)).astype(jnp.float64)
         tr = js.simulate(sc, log_every=1)

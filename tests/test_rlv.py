@@ -156,3 +156,13 @@ def test_float32_closed_loop_follows_float64_thanks_to_compensated_summation():
         v = np.asarray(ref.metrics[k], np.float64)
         err = np.abs(np.asarray(got["compensated"].metrics[k], np.float64) - v)
         assert np.all(err <= 2e-3 * np.abs(v)), (k, err / np.abs(v))
+
+
+def test_guidance_table_is_float64_whatever_ran_first():
+    """The cached guidance table is interpolated in float64 even when a float32 run builds it
+    first: a float64 run never carries float32-rounded references (nor depends on run order)."""
+    rs._table.cache_clear()
+    js.scenarios.get("rlv-case1")  # float32 first
+    with jax.enable_x64(True):
+        sc = js.scenarios.get("rlv-case1").astype(jnp.float64)
+        assert [p for p, _, _ in sc.float32_rounded() if p.startswith("ref_params")] == []

@@ -26,6 +26,7 @@ import dataclasses
 import functools
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -167,10 +168,14 @@ def success(metrics):
 
 @functools.lru_cache(maxsize=4)
 def _table(step: float) -> tuple:
-    nom = rt.load()
-    t_end = float(nom.t_final)
-    t = np.arange(0.0, t_end + 1e-9, step)
-    x, u = (np.asarray(a, np.float64) for a in nom.at(t))
+    # Interpolated in float64 whatever the caller's precision: the table is cached, so a float32
+    # first call would otherwise hand float32-rounded values to every later float64 run (and
+    # make a float32 run's table depend on what the process ran before).
+    with jax.enable_x64(True):
+        nom = rt.load()
+        t_end = float(nom.t_final)
+        t = np.arange(0.0, t_end + 1e-9, step)
+        x, u = (np.asarray(a, np.float64) for a in nom.at(t))
     p = rv.Params()
     k = gd.lqr_table(t, x, u, lambda xt, uu: rv.translational(xt, uu[0], uu[1], p))
     return t_end, x, u, k
