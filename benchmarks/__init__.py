@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 __all__ = ["main", "run", "check"]
 
@@ -48,7 +47,9 @@ def run(args) -> int:
     results = harness.run(p, loops=loops)
     print(harness.format_table(results))
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        from jaxsmc.analysis.storage import write_atomic
+
+        write_atomic(args.json, json.dumps(results, indent=2))
         print(f"wrote {args.json}")
     checks = [
         c

@@ -12,8 +12,13 @@ import argparse
 import contextlib
 import hashlib
 import json
+import os
 import shutil
+import signal
+import socket
 import sys
+import threading
+import time
 from pathlib import Path
 
 EPILOG = """examples:
@@ -138,7 +143,7 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     import jaxsmc as js
-    from jaxsmc.analysis.storage import check_writable
+    from jaxsmc.analysis.storage import check_writable, write_atomic
     from jaxsmc.sim.rollout import check_log_every, log_interval
 
     sc = _scenario(args.scenario, args.controller, _settings(args.set), _gains_file(args))
@@ -203,7 +208,8 @@ def cmd_simulate(args) -> int:
         ok = (not tr.failed) and bool(all(np.ravel(sc.success(tr.metrics))))
         print(f"  success: {'yes' if ok else 'no'} ({sc.success_text})")
     if args.json:
-        Path(args.json).write_text(
+        write_atomic(
+            args.json,
             json.dumps(
                 {
                     "scenario": sc.name,
@@ -229,7 +235,7 @@ def cmd_simulate(args) -> int:
                     "signals": _jsonable(tr.signals),
                 },
                 indent=1,
-            )
+            ),
         )
         print(f"wrote {args.json}")
     if args.plot:
@@ -285,14 +291,12 @@ def _controller_names(args, sc) -> list[str]:
 
 
 def _output_shapes(sc, sampler):
-    """Per-sample output shapes of a Monte-Carlo rollout, traced (not run)."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxsmc.sim.batch import batch_rollout
+    """Per-lane output shapes of a Monte-Carlo block, from its lowered program (traced, not run:
+    the study's fingerprint and its first block reuse this trace)."""
+    from jaxsmc.sim.batch import block_program
     from jaxsmc.sim.keys import seed_key
 
-    return jax.eval_shape(lambda: batch_rollout(sc, sampler, seed_key(0), jnp.zeros(1, jnp.int32)))
+    return block_program(sc, sampler, seed_key(0)).out_info
 
 
 def _estimate(runs, sampler, n: int, out) -> dict:
@@ -1038,23 +1042,88 @@ def _import_modules(names) -> None:
 
 
 def main(argv=None) -> int:
+    command = argv is None  # the `jaxsmc` process itself, not a call from Python (a notebook)
     args = build_parser().parse_args(argv)
     if getattr(args, "resume", False) and not args.out:
         print("jaxsmc: error: --resume needs --out DIR", file=sys.stderr)
         return 2
+    if command:
+        _watch_interrupts(args)
     try:
         _use_cpu_cores(args.cpu_devices)
         _import_modules(args.imports or [])
-        return args.fn(args)
+        rc = args.fn(args)
     except ValueError as err:  # bad input: one line, exit 2
         print(f"jaxsmc: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:  # a full disk or a vanished folder mid-run: one line, exit 1
-        print(f"jaxsmc: error: {err}", file=sys.stderr)
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"jaxsmc: error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("jaxsmc: interrupted; finished chunks are kept, rerun with --resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        if command:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C changes nothing
+        print(f"jaxsmc: interrupted; {str(err) or _interrupt_note(args)}", file=sys.stderr)
+        rc = 130
+    if command and rc == 130:
+        _exit(130)
+    return rc
+
+
+#: After Ctrl-C, how long the main thread has to stop by itself before the command is ended.
+GRACE_S = 1.0
+_EXITING = threading.Lock()
+
+
+def _watch_interrupts(args) -> None:
+    """End the command within ``GRACE_S`` of a Ctrl-C, in every phase, with exit code 130.
+
+    Python raises KeyboardInterrupt in the main thread only between bytecodes, so not while XLA
+    compiles or runs a chunk (minutes for a long reentry); a thread woken by the signal itself
+    (``signal.set_wakeup_fd``) gives the main thread ``GRACE_S`` to stop (tune keeps its steps
+    that way), then ends the process: between two file writes (every file is written atomically
+    under ``storage.WRITING``), so each is whole, and with ``os._exit``, as the main thread does
+    too, because the interpreter's teardown while XLA's threads still run crashed (SIGSEGV)."""
+    r, w = socket.socketpair()
+    w.setblocking(False)
+    signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+
+    def watch():
+        while signal.SIGINT not in r.recv(64):
+            pass
+        time.sleep(GRACE_S)
+        print(f"\njaxsmc: interrupted; {_interrupt_note(args)}", file=sys.stderr)
+        _exit(130)
+
+    threading.Thread(target=watch, name="jaxsmc-interrupt", daemon=True).start()
+
+
+def _exit(rc: int) -> None:
+    """End the process now, output flushed, never in the middle of writing a file."""
+    from jaxsmc.analysis.storage import WRITING
+
+    with _EXITING, WRITING:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(rc)
+
+
+def _interrupt_note(args) -> str:
+    """What an interrupted command keeps, in words (a command may set ``args.on_interrupt``)."""
+    note = getattr(args, "on_interrupt", None)
+    if note is not None:
+        return note()
+    out = getattr(args, "out", None)
+    if args.command != "montecarlo":
+        return "no file is left half-written"
+    if not out:
+        return "nothing is kept (give --out DIR to keep the finished chunks and --resume them)"
+    if not (Path(out) / STUDY).exists():
+        return f"nothing was written to {out}"
+    done = len(list(Path(out).glob("runs/*/chunks/chunk_*.npz")))
+    kept = f"{done} finished chunk(s) are kept in {out}" if done else "no chunk had finished"
+    return f"{kept}; rerun the same command with --resume to continue"
 
 
 if __name__ == "__main__":

@@ -72,7 +72,7 @@ class Comparison:
 
 def _samples_seen(sc, sampler, n, seed) -> dict:
     """What decides each sample, but for the controller and its gains (``study``)."""
-    out = study(sc, sampler, n, seed, 0, None)
+    out = study(sc, sampler, n, seed, 0, None, program=False)  # the program holds the law
     out = {
         k: v for k, v in out.items() if k not in ("controller", "gains", "chunk_size", "metrics")
     }

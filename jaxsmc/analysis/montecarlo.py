@@ -13,19 +13,16 @@ import dataclasses
 import hashlib
 import json
 import sys
-import types
-from functools import partial
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc import __version__
 from jaxsmc.analysis.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
 from jaxsmc.reporting.stats import describe, wilson_interval
 from jaxsmc.sim import progress
-from jaxsmc.sim.batch import count_blocks, run_batch, sample
+from jaxsmc.sim.batch import count_blocks, run_batch
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
 
@@ -181,7 +178,7 @@ class MonteCarloResult:
         smp = sampler if sampler is not None else (smp or scenarios.sampler(sc.name))
         if given and self.study is not None:
             have = {k: v for k, v in self.study.items() if k not in _NOT_PER_SAMPLE}
-            want = study(sc, smp, self.n, self.seed, 0, None)
+            want = study(sc, smp, self.n, self.seed, 0, None, program=False)
             want = {k: v for k, v in want.items() if k not in _NOT_PER_SAMPLE}
             if have != want:
                 raise ValueError(
@@ -262,8 +259,9 @@ class MonteCarloResult:
 
 
 #: ``study`` keys that do not decide what one sample is (the run's size and layout, the metric
-#: set, the versions): ``replay`` ignores them.
-_NOT_PER_SAMPLE = ("n", "chunk_size", "metrics", "versions")
+#: set, the versions), or that ``replay`` cannot check (the program: it runs another, the single
+#: run, and knows the study's metric set by name only): ``replay`` ignores them.
+_NOT_PER_SAMPLE = ("n", "chunk_size", "metrics", "versions", "program")
 
 
 def _leaf_digest(tree) -> str:
@@ -274,48 +272,58 @@ def _leaf_digest(tree) -> str:
     return h.hexdigest()[:16]
 
 
-@partial(jax.jit, static_argnums=1)
-def _first_draws(sc: Scenario, sampler, key):
-    """Samples 0-3 as the study draws them (scenarios, sensor-noise keys included)."""
-    return jax.vmap(lambda i: sample(sc, sampler, key, i)[0])(jnp.arange(4))
+def _program(sc: Scenario, sampler, seed, metrics, devices) -> dict:
+    """The per-block program the study runs, by digest of its lowered text (the computation of
+    plant, law, metrics and sampler with every constant they hold; traced, not compiled, and the
+    trace and lowering the run itself reuses), with digests of the source files it is built from,
+    which only name what changed when the program differs."""
+    from jaxsmc.sim.batch import block_program
 
-
-def _named_by_code(fn) -> bool:
-    """Whether a function's name says what it computes: a module-level ``def`` (no closure, not a
-    lambda). A closure, a lambda or a ``functools.partial`` of one name can draw otherwise."""
-    return (
-        isinstance(fn, types.FunctionType)
-        and fn.__closure__ is None
-        and "<lambda>" not in fn.__qualname__
-        and "<locals>" not in fn.__qualname__
-    )
-
-
-def _draw_digests(sc: Scenario, sampler, seed) -> dict:
-    """Digests of samples 0-3 as drawn, their gains apart (controllers compared on the same
-    samples differ in them and nowhere else), when the sampler's name does not determine its
-    draws: a sampler function or ``finish`` hook that is a closure, a lambda or a partial. (A
-    ``Dispersion``'s entries are recorded by value; drawing costs a compile.)"""
-    hooks = [sampler.finish] if hasattr(sampler, "entries") else [sampler]
-    if all(h is None or _named_by_code(h) for h in hooks):
-        return {}
-    d = _first_draws(sc.core(), sampler, seed_key(seed))
-    rest = {f: getattr(d, f) for f in ("params", "model", "ref_params", "x0", "sensor_noise")}
+    text = block_program(sc, sampler, seed_key(seed), metrics, devices=devices).as_text()
     return {
-        "dispersion draws": _leaf_digest({**rest, "noise_key": d.noise_key}),
-        "dispersion draws of the gains": _leaf_digest(d.gains),
+        "digest": hashlib.sha256(text.encode()).hexdigest()[:16],
+        "sources": _sources(sc, sampler),
     }
 
 
-def study(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) -> dict:
+def _sources(sc: Scenario, sampler) -> dict:
+    """{module: digest of its file} of the modules defining the scenario's code (plant, law,
+    reference, metrics, sampler, the parameter and gain types)."""
+    parts = [getattr(sc.plant, f.name) for f in dataclasses.fields(sc.plant)]
+    parts += [getattr(sc.controller, f.name) for f in dataclasses.fields(sc.controller)]
+    parts += [sc.reference, sampler, getattr(sampler, "finish", None), *sc.metric_set]
+    parts += [type(getattr(sc, f)) for f in ("params", "model", "gains", "ref_params")]
+    names = {getattr(getattr(p, "func", p), "__module__", None) for p in parts if callable(p)}
+    names |= {type(m).__module__ for m in sc.metric_set}
+    out = {}
+    for name in sorted(n for n in names if n and n in sys.modules):
+        file = getattr(sys.modules[name], "__file__", None)
+        if file and not name.startswith(("jax.", "jaxlib", "numpy", "builtins", "functools")):
+            with contextlib.suppress(OSError):
+                out[name] = hashlib.sha256(Path(file).read_bytes()).hexdigest()[:16]
+    return out
+
+
+def study(
+    sc: Scenario,
+    sampler,
+    n: int,
+    seed: int,
+    chunk_size: int,
+    metrics,
+    *,
+    program: bool = True,
+    devices=None,
+) -> dict:
     """Everything that determines the per-sample results, as JSON data (no function addresses).
 
     Gains are kept by value, so that a refused resume can say which gain changed; the dispersion
     and the array leaves (true plant, nominal model, reference, initial state, sensor noise) by
-    digest, and the first samples the sampler draws by digest too: a sampler function or a
-    ``finish`` hook is known by its name only, and a closure of that name may draw otherwise.
+    digest; and the code by the digest of the per-block program (``program``: plant, law,
+    metrics and sampler as lowered, so an edited function, a closure's value or another platform
+    changes it), with the digests of its source files to name which changed.
     """
-    return {
+    record = {
         "versions": {"jaxsmc": __version__, "jax": jax.__version__},
         "scenario": sc.name,
         "plant": sc.plant.name,
@@ -334,7 +342,6 @@ def study(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) ->
         "gains": {k: np.asarray(v).tolist() for k, v in _flatten(sc.gains).items()},
         "digests": {
             "dispersion": hashlib.sha256(_sampler_id(sampler).encode()).hexdigest()[:16],
-            **_draw_digests(sc, sampler, seed),
             **{
                 f: _leaf_digest(getattr(sc, f))
                 for f in ("gains", "params", "model", "ref_params", "x0", "sensor_noise")
@@ -349,12 +356,18 @@ def study(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) ->
             },
         },
     }
+    if program:
+        record["program"] = _program(sc, sampler, seed, metrics, devices)
+    return record
 
 
-def fingerprint(sc: Scenario, sampler, n: int, seed: int, chunk_size: int, metrics) -> str:
-    """A hash of ``study(...)``: equal exactly when the per-sample results must be equal."""
-    blob = json.dumps(study(sc, sampler, n, seed, chunk_size, metrics), sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()
+def fingerprint(record: dict) -> str:
+    """A hash of a ``study(...)`` record: equal exactly when the per-sample results must be
+    equal (the source files' digests left out: they only name what changed)."""
+    kept = dict(record)
+    if "program" in kept:
+        kept["program"] = {"digest": kept["program"]["digest"]}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
 def _differences(have: dict, want: dict) -> list[str]:
@@ -364,7 +377,20 @@ def _differences(have: dict, want: dict) -> list[str]:
         a, b = have.get(key), want.get(key)
         if a == b:
             continue
-        if key == "digests":
+        if key == "program":
+            a, b = a or {}, b or {}
+            if a.get("digest") != b.get("digest"):
+                src_a, src_b = a.get("sources", {}), b.get("sources", {})
+                edited = [
+                    m for m in sorted(set(src_a) | set(src_b)) if src_a.get(m) != src_b.get(m)
+                ]
+                out.append(
+                    "the program (the computation of the plant, law, metrics or sampler: their "
+                    "code or a constant in it changed, or the platform"
+                    + (f"; edited since: {', '.join(edited)}" if edited else "")
+                    + ")"
+                )
+        elif key == "digests":
             a, b = a or {}, b or {}
             out += [
                 f"{k} (values changed)"
@@ -520,8 +546,8 @@ def monte_carlo(
     n_proc, proc = jax.process_count(), jax.process_index()
     if n_proc > 1 and out is None:
         raise ValueError("a multi-process run needs out=DIR on a filesystem every process shares")
-    want = study(sc, sampler, n, seed, chunk_size, metrics)
-    fp = fingerprint(sc, sampler, n, seed, chunk_size, metrics)
+    want = study(sc, sampler, n, seed, chunk_size, metrics, devices=devices)
+    fp = fingerprint(want)
     folder = None
     with contextlib.ExitStack() as stack:
         if out is not None:

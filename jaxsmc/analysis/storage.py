@@ -14,6 +14,7 @@ import json
 import os
 import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -26,29 +27,44 @@ class ResultsFolderError(ValueError):
     """A results folder that is foreign, corrupted, locked or belongs to another study."""
 
 
-@contextlib.contextmanager
-def _temporary(path: Path, mode: str):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+#: Held while a file is written and renamed into place: an interrupted command exits only
+#: between writes (``jaxsmc.cli``), so every file it leaves is the old one or the new one.
+WRITING = threading.RLock()
+
+
+def _mode() -> int:
+    """The bits an ordinary new file gets (0666 less the umask), not mkstemp's 0600."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 def write_atomic(path, data) -> Path:
-    """Write ``data`` (bytes, str, or a callable ``f -> None`` writing to a binary file)."""
+    """Write ``data`` (bytes, str, or a callable ``f -> None`` writing to a binary file) to
+    ``path`` atomically: a uniquely named temporary in the same folder, fsync, rename, so the file
+    is either absent (or its old version) or whole, even on a full disk or a crash. A failure is
+    an OSError naming ``path``; the temporary is removed."""
     path = Path(path)
-    with _temporary(path, "wb") as f:
-        if callable(data):
-            data(f)
-        else:
-            f.write(data.encode() if isinstance(data, str) else data)
+    with WRITING:
+        tmp = None
+        try:
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+            with os.fdopen(fd, "wb") as f:
+                os.fchmod(f.fileno(), _mode())
+                if callable(data):
+                    data(f)
+                else:
+                    f.write(data.encode() if isinstance(data, str) else data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            tmp = None
+        except OSError as err:
+            raise OSError(err.errno, f"cannot write {path}: {err.strerror or err}") from err
+        finally:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
     return path
 
 

@@ -32,13 +32,19 @@ def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float =
 
 
 def save(fig, path) -> Path:
-    """Write ``fig`` to ``path`` (folders created, tight layout, 130 dpi) and close it."""
+    """Write ``fig`` to ``path`` atomically (folders created, tight layout, 130 dpi, the format
+    of its suffix) and close it."""
+    import io
+
+    from jaxsmc.analysis.storage import write_atomic
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    image = io.BytesIO()  # rendered before the write, so that the file is whole or absent
+    fig.savefig(image, dpi=130, format=path.suffix.lstrip(".").lower() or None)
     _plt().close(fig)
-    return path
+    return write_atomic(path, image.getvalue())
 
 
 def plot_trajectory(tr, path, title: str | None = None) -> Path:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmc.analysis.montecarlo import MonteCarloResult
+from jaxsmc.analysis.storage import write_atomic
 from jaxsmc.metrics import ERROR_KEYS
 from jaxsmc.reporting.stats import spearman
 
@@ -70,18 +72,16 @@ def write_table(path: Path, table: dict) -> Path:
         import pandas as pd
         import pyarrow  # noqa: F401
 
-        path = path.with_suffix(".parquet")
-        pd.DataFrame(table).to_parquet(path)
-        return path
+        frame = pd.DataFrame(table)
+        return write_atomic(path.with_suffix(".parquet"), frame.to_parquet)
     except ImportError:
-        path = path.with_suffix(".csv")
+        text = io.StringIO(newline="")
+        w = csv.writer(text)
         keys = list(table)
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(keys)
-            for row in zip(*(table[k] for k in keys)):
-                w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
-        return path
+        w.writerow(keys)
+        for row in zip(*(table[k] for k in keys)):
+            w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
+        return write_atomic(path.with_suffix(".csv"), text.getvalue())
 
 
 ENVELOPE_FIGURE = "error_envelopes.png"
@@ -138,7 +138,7 @@ def write_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {mc.controller: mc.summary() for mc in results}
-    (out / "summary.json").write_text(json.dumps(summaries, indent=2))
+    write_atomic(out / "summary.json", json.dumps(summaries, indent=2))
     files = _write_tables(results, out)
     figs = [_distribution_figure(results, metric, out)]
     n_envelope = min(int(n_envelope), results[0].n)
@@ -173,8 +173,7 @@ def write_report(
     mine = {*out.glob("*_distribution.png"), out / ENVELOPE_FIGURE, out / INPUTS_FIGURE}
     for png in mine - {out / f for _, f in figs}:
         png.unlink(missing_ok=True)
-    path = out / "report.md"
-    path.write_text("\n".join(lines))
+    path = write_atomic(out / "report.md", "\n".join(lines))
     write_readme(out)
     return path
 
@@ -213,9 +212,7 @@ def write_readme(out) -> Path:
     for name in names:
         text = next((t for pat, t in _FILES if fnmatch.fnmatch(name, pat)), "")
         lines.append(f"{name:28s} {text}".rstrip())
-    path = out / "README.txt"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_atomic(out / "README.txt", "\n".join(lines) + "\n")
 
 
 def _write_tables(results, out: Path) -> str:

@@ -26,6 +26,7 @@ __all__ = [
     "chunked_rollout",
     "run_batch",
     "run_blocks",
+    "block_program",
     "block_size",
     "count_blocks",
     "lanes_computed",
@@ -124,6 +125,20 @@ def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=N
         return chunked_rollout(core, sampler, key, idx, metrics=metrics, log_every=log_every)
 
     return run_blocks(call, indices, devices, chunk_call=chunk_call)
+
+
+def block_program(sc, sampler, key, metrics=None, log_every=None, devices=None):
+    """The program of one aligned block on the first of ``devices``, lowered (traced, not
+    compiled): what ``run_batch`` calls there with the same arguments, so that the call after
+    it reuses this trace and lowering. Its ``as_text()`` is the computation itself (plant, law,
+    metrics, sampler, every constant they hold); ``out_info`` the per-lane output shapes."""
+    from jax.sharding import SingleDeviceSharding
+
+    devices, _ = _layout(devices)
+    lanes = jax.ShapeDtypeStruct(
+        (block_size(devices[0]),), jnp.int32, sharding=SingleDeviceSharding(devices[0])
+    )
+    return batch_rollout.lower(sc.core(), sampler, key, lanes, metrics=metrics, log_every=log_every)
 
 
 def _layout(devices):
