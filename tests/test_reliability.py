@@ -374,7 +374,8 @@ def test_different_study_message_says_what_differs(tmp_path):
 
 
 def test_resume_with_a_sampler_of_the_same_name_that_draws_otherwise_is_refused(tmp_path):
-    """A sampler function is known by its name only: two closures of one factory share it."""
+    """Two closures of one factory share a name but not a program: the study's fingerprint
+    digests the lowered block program, which holds the closure's value."""
 
     def spread(width):
         def sampler(key, sc):
@@ -391,7 +392,7 @@ def test_resume_with_a_sampler_of_the_same_name_that_draws_otherwise_is_refused(
         )
 
     first = js.monte_carlo(sc, n=4, seed=0, sampler=spread(0.05), chunk_size=2, out=out)
-    with pytest.raises(ResultsFolderError, match="dispersion draws"):
+    with pytest.raises(ResultsFolderError, match="the program"):
         run(0.5)
     # the refusal lost nothing: the same sampler resumes to the same study
     np.testing.assert_array_equal(run(0.05).metrics["iae"], first.metrics["iae"])

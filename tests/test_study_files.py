@@ -65,10 +65,19 @@ register("my-toy", nominal, draw, "a user's toy")
 '''
 
 
+def _env(**extra):
+    """The test's environment with this tree importable, no bytecode written (an edited module of
+    the same size and second would be read from a stale .pyc) and ``extra``."""
+    root = str(Path(__file__).resolve().parents[1])
+    path = os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
+    return {**os.environ, "PYTHONPATH": path, "PYTHONDONTWRITEBYTECODE": "1", **extra}
+
+
 def _jaxsmc(*args, cwd=None, env=None, **kw):
+    """``jaxsmc ARGS`` as a user types it (the installed entry point's ``main``)."""
     return subprocess.run(
-        [sys.executable, "-m", "jaxsmc.cli", *args],
-        capture_output=True, text=True, timeout=600, cwd=cwd, env=env, **kw,
+        [sys.executable, "-c", "import sys; from jaxsmc.cli import main; sys.exit(main())", *args],
+        capture_output=True, text=True, timeout=600, cwd=cwd, env=env or _env(), **kw,
     )  # fmt: skip
 
 
@@ -82,9 +91,10 @@ def _one_line(r, rc, match):
 
 # -- item 7: the program is fingerprinted -------------------------------------------------------
 def test_resume_after_the_users_code_changed_is_refused(tmp_path):
-    """A study of a user's module, the module edited (its disturbance ×10, its law's gain ×3),
-    one chunk missing: --resume refuses, naming the program and the edited module; the unedited
-    module resumes to the same study."""
+    """A study of a user's module, the module edited (its disturbance ×10, its law's gain ×3,
+    its sampler's range), one chunk missing: --resume refuses, naming the program and the edited
+    module, and runs nothing; a comment added changes no program and resumes; the unedited module
+    resumes to the same study."""
     (tmp_path / "user_plant.py").write_text(USER_MODULE)
     cmd = ["--import", "user_plant", "montecarlo", "my-toy", "--samples", "4", "--chunk-size",
            "2", "--envelope", "0", "--quiet", "--out", "mc"]  # fmt: skip
@@ -93,12 +103,14 @@ def test_resume_after_the_users_code_changed_is_refused(tmp_path):
     before = json.loads((tmp_path / "mc" / "summary.json").read_text())
     chunk = tmp_path / "mc" / "runs" / "smc" / "chunks" / "chunk_000001.npz"
     chunk.unlink()
-    for old, new in (("DIST = 0.2", "DIST = 2.0"), ("GAIN = 1.5", "GAIN = 4.5")):
+    edits = (("DIST = 0.2", "DIST = 2.0"), ("GAIN = 1.5", "GAIN = 4.5"), ("maxval=1.5", "maxval=2"))
+    for old, new in edits:
+        assert old in USER_MODULE
         (tmp_path / "user_plant.py").write_text(USER_MODULE.replace(old, new))
         line = _one_line(_jaxsmc(*cmd, "--resume", cwd=tmp_path), 2, "holds a different study")
         assert "the program" in line and "edited since: user_plant" in line, line
         assert not chunk.exists()  # nothing was run
-    (tmp_path / "user_plant.py").write_text(USER_MODULE)
+    (tmp_path / "user_plant.py").write_text("# a comment moves every line\n" + USER_MODULE)
     r = _jaxsmc(*cmd, "--resume", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads((tmp_path / "mc" / "summary.json").read_text()) == before
