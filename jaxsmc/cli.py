@@ -185,6 +185,10 @@ def cmd_simulate(args) -> int:
     for what, path in (("--json", args.json), ("--plot", args.plot)):
         if path:
             check_writable(path, what, folder=False)
+    if args.plot:
+        from jaxsmc.reporting.plotting import check_format
+
+        check_format(args.plot, "--plot")
     for w in js.scenarios.check(sc):  # legal but probably not meant, e.g. a fault past t_final
         print(f"jaxsmc: warning: {w}", file=sys.stderr)
     with _steps_bar(not args.quiet, sc):
@@ -374,6 +378,14 @@ def _check_study_folder(out: Path, record: dict, resume: bool) -> None:
                 "--out"
             )
     elif out.exists() and any(p.name != LOCK for p in out.iterdir()):
+        runs = sorted(p.parent.name for p in out.glob("runs/*/manifest.json"))
+        if runs:
+            raise ResultsFolderError(
+                f"{out} holds a study's runs (of {', '.join(runs)}) but not its {STUDY}, which "
+                "records the command's settings, so they cannot be checked against this command "
+                f"nor resumed; restore {out / STUDY} to resume, or use another --out (the files "
+                "stay as they are)"
+            )
         raise ResultsFolderError(
             f"{out} exists, is not empty and is not a jaxsmc results folder; use another --out"
         )
@@ -1039,6 +1051,31 @@ def _import_modules(names) -> None:
             importlib.import_module(name)
         except ImportError as err:
             raise ValueError(f"--import {name}: cannot import it ({err})") from err
+        except SyntaxError as err:
+            raise ValueError(
+                f"--import {name}: a syntax error at {err.filename}:{err.lineno}: {err.msg}"
+            ) from err
+        except Exception as err:  # noqa: BLE001 - whatever the user's module raises
+            raise ValueError(
+                f"--import {name}: importing it raised {type(err).__name__}: {err} "
+                f"(at {_user_line(err)})"
+            ) from err
+
+
+def _user_line(err: BaseException) -> str:
+    """FILE:LINE of the deepest frame of an exception in the user's code (not Python's import
+    machinery, nor jaxsmc or a library it calls)."""
+    import traceback
+
+    frames = traceback.extract_tb(err.__traceback__)
+    own = [
+        f
+        for f in frames
+        if not f.filename.startswith("<") and "site-packages" not in f.filename
+        and not f.filename.startswith(str(Path(__file__).parent))
+    ]  # fmt: skip
+    f = (own or frames)[-1]
+    return f"{f.filename}:{f.lineno}"
 
 
 def main(argv=None) -> int:

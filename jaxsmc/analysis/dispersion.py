@@ -891,6 +891,10 @@ def load_overrides(path) -> tuple[dict, dict]:
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
+    except UnicodeDecodeError as err:
+        from jaxsmc.analysis.gains_io import not_utf8
+
+        raise ValueError(f"dispersion file {path} {not_utf8(err)}") from err
     except (OSError, tomllib.TOMLDecodeError) as err:
         raise ValueError(f"cannot read dispersion file {path}: {err}") from err
     unknown = sorted(set(data) - {"entries", "correlations"})

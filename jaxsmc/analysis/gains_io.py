@@ -205,6 +205,14 @@ def _array(value, shape, where) -> np.ndarray:
     return arr
 
 
+def not_utf8(err: UnicodeDecodeError) -> str:
+    """What a UnicodeDecodeError says of a file, in words after its name."""
+    return (
+        f"is not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset {err.start}); "
+        "save it as UTF-8"
+    )
+
+
 def load_gains(path, like=None) -> TunedGains:
     """Read a gains file written by ``save_gains`` (or ``jaxsmc tune``); a ValueError naming the
     file and the field for anything wrong with it."""
@@ -213,6 +221,8 @@ def load_gains(path, like=None) -> TunedGains:
         record = json.loads(path.read_text())
     except OSError as err:
         raise ValueError(f"cannot read gains file {path}: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"gains file {path} {not_utf8(err)}") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"gains file {path} is not valid JSON ({err})") from None
     if not isinstance(record, dict) or record.get("format") != FORMAT:

@@ -660,6 +660,15 @@ def _refuse_foreign(folder: Path) -> None:
         and not (folder / MANIFEST).exists()
         and any(p.name != LOCK for p in folder.iterdir())
     ):
+        chunks = list(folder.glob("chunks/chunk_*.npz"))
+        if chunks or (folder / "result.npz").exists():
+            raise ResultsFolderError(
+                f"{folder} holds a Monte-Carlo study's files ({len(chunks)} chunk(s)"
+                f"{', result.npz' if (folder / 'result.npz').exists() else ''}) but not its "
+                f"{MANIFEST}, which says what study they are, so they cannot be checked against "
+                f"this one nor resumed; restore {folder / MANIFEST} to resume, or use another "
+                "--out (the files stay as they are)"
+            )
         raise ResultsFolderError(
             f"{folder} exists, is not empty and is not a jaxsmc results folder; use another --out"
         )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["plot_trajectory", "new_figure", "save"]
+__all__ = ["plot_trajectory", "new_figure", "save", "check_format"]
 
 
 def _plt():
@@ -29,6 +29,20 @@ def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float =
         **kw,
     )
     return fig, axes
+
+
+def check_format(path, what: str = "figure") -> None:
+    """A ValueError naming ``what`` unless matplotlib writes ``path``'s suffix (png, pdf, svg,
+    ...; none: png), so that a command refuses it before its run, not after."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    suffix = Path(path).suffix.lstrip(".").lower()
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if suffix and suffix not in formats:
+        raise ValueError(
+            f"{what} {path}: matplotlib writes no .{suffix} figure; use one of "
+            f"{', '.join(sorted(formats))} (e.g. {Path(path).with_suffix('.png')})"
+        )
 
 
 def save(fig, path) -> Path:

@@ -118,6 +118,27 @@ def _check_outputs(plant, ctrl, e, u) -> None:
         )
 
 
+def _check_state(ctrl, before, after) -> None:
+    """The controller's step returns a state of its init's structure, shapes and dtypes (checked
+    while tracing: the rollout carries the state from period to period, and one that grows or
+    changes type otherwise ends in a scan or broadcasting error that names neither)."""
+    t0, t1 = jax.tree_util.tree_structure(before), jax.tree_util.tree_structure(after)
+    if t0 != t1:
+        raise ValueError(
+            f"controller {ctrl.name!r}: its step must return a state of the structure its init "
+            f"made ({str(t0)[:120]}), got {str(t1)[:120]}"
+        )
+    leaves = jax.tree_util.tree_flatten_with_path(before)[0]
+    for (path, a), b in zip(leaves, jax.tree_util.tree_leaves(after)):
+        a, b = jax.typeof(a), jax.typeof(b)
+        if a.shape != b.shape or (a.dtype != b.dtype and not a.weak_type):
+            raise ValueError(
+                f"controller {ctrl.name!r}: its step returns state{jax.tree_util.keystr(path)} "
+                f"as {b.str_short()}, but its init made it {a.str_short()}: a controller's state "
+                "keeps its shape and dtype from step to step"
+            )
+
+
 def _tree_where(cond, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(cond, a, b), new, old)
 
@@ -246,7 +267,8 @@ def rollout(sc: Scenario, metrics=None, log_every: int | None = None) -> Rollout
     y0 = measure(k0, x0)
     cstate0 = ctrl.call_init(gains, model, t0, y0, ref0, clock(k0))
     astate0 = plant.actuator_init(p, x0)
-    u_probe, _ = ctrl.call_step(gains, model, cstate0, t0, y0, ref0, kc * dt, clock(k0))
+    u_probe, cstate_probe = ctrl.call_step(gains, model, cstate0, t0, y0, ref0, kc * dt, clock(k0))
+    _check_state(ctrl, cstate0, cstate_probe)
     u_probe, _ = plant.actuate(t0, u_probe, astate0, p)
     e_probe = plant.error(x0, ref0, p)
     _check_outputs(plant, ctrl, e_probe, u_probe)

@@ -138,7 +138,16 @@ class Scenario:
                 raise ValueError(
                     f"control_dt must be a whole multiple of dt={self.dt}, got {self.control_dt!r}"
                 )
+            if self.n_steps % k:
+                n = self.n_steps // k
+                raise ValueError(
+                    f"t_final={self.t_final:g} s ({self.n_steps} steps of dt={self.dt:g}) must "
+                    f"be a whole number of control periods control_dt={self.control_dt:g} s "
+                    f"({k} steps): set t_final={n * k * self.dt:g} or {(n + 1) * k * self.dt:g}, "
+                    "or a control_dt that divides it"
+                )
         check_choice("integrator", self.integrator, INTEGRATORS)
+        self._check_range()
         if self.controllers:
             check_choice(
                 f"controller for plant {self.plant.name!r}",
@@ -195,3 +204,27 @@ class Scenario:
             return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
 
         return jax.tree_util.tree_map(cast, self)
+
+    def _check_range(self) -> None:
+        """Every floating leaf fits the run's precision (that of ``x0``): a value finite in
+        float64 but past float32's largest (1e39) is inf once a float32 run casts it, and its
+        sample "diverges at step 0" with no word of why."""
+        from jaxsmc.sim.rollout import state_dtype
+
+        dtype = state_dtype(self.x0)
+        big = float(jnp.finfo(dtype).max)
+        for field in ("params", "model", "gains", "ref_params", "x0", "sensor_noise"):
+            for path, leaf in jax.tree_util.tree_flatten_with_path(getattr(self, field))[0]:
+                a = None if isinstance(leaf, jax.core.Tracer) else np.asarray(leaf)
+                if a is None or a.dtype.kind != "f":
+                    continue
+                over = np.flatnonzero(np.isfinite(a) & (np.abs(a) > big))
+                if over.size:
+                    i = np.unravel_index(over[0], a.shape)
+                    at = "".join(f"[{int(j)}]" for j in i)
+                    raise ValueError(
+                        f"{field}{jax.tree_util.keystr(path)}{at} = {a[i]:g} overflows "
+                        f"{np.dtype(dtype).name} (largest {big:.4g}), the precision of this run: "
+                        "it would be inf; give a smaller value, or run in float64 "
+                        "(Scenario.astype(jnp.float64) under jax.enable_x64)"
+                    )
