@@ -15,7 +15,7 @@ import pytest
 
 #: A user's module (``--import``): a toy plant whose disturbance and law gain are literals in its
 #: code, as a user writes them; ``edit`` changes one of them.
-USER_MODULE = '''
+USER_MODULE = """
 import jax
 import jax.numpy as jnp
 from jaxsmc.pytree import pytree_dataclass
@@ -62,7 +62,7 @@ def draw(key, sc):
 
 
 register("my-toy", nominal, draw, "a user's toy")
-'''
+"""
 
 
 def _env(**extra):
@@ -114,3 +114,113 @@ def test_resume_after_the_users_code_changed_is_refused(tmp_path):
     r = _jaxsmc(*cmd, "--resume", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads((tmp_path / "mc" / "summary.json").read_text()) == before
+
+
+# -- item 16: one line, naming what is wrong ---------------------------------------------------
+#: A user's law whose state is built by ``init`` and changed by ``step``: (init, new state).
+STATES = {
+    "shape": ("jnp.zeros(2)", "jnp.concatenate([state, y[:1]])"),
+    "structure": ("jnp.zeros(2)", "(state, state)"),
+    "dtype": ("jnp.zeros(2, jnp.int32)", "state + y[0]"),
+}
+
+
+@pytest.mark.parametrize(
+    "kind,command", [("shape", "simulate"), ("structure", "montecarlo"), ("dtype", "simulate")]
+)
+def test_a_controller_state_that_changes_is_one_line(tmp_path, kind, command):
+    init, new = STATES[kind]
+    law = f"""
+def step2(gains, model, state, t, y, ref, dt):
+    return step(gains, model, (), t, y, ref, dt)[0], {new}
+
+
+LAW = Controller("smc", lambda g, m, t, y, r: {init}, step2, G, lambda task="": G())
+"""
+    text = USER_MODULE.replace("PLANT = Plant(", law + "PLANT = Plant(")
+    (tmp_path / "user_plant.py").write_text(text)
+    extra = ["--samples", "2"] if command == "montecarlo" else []
+    r = _jaxsmc("--import", "user_plant", command, "my-toy", *extra, cwd=tmp_path)
+    line = _one_line(r, 2, "controller 'smc': its step")
+    assert {"shape": "float32[3]", "structure": "PyTreeDef((*, *))", "dtype": "int32[2]"}[
+        kind
+    ] in line, line
+
+
+@pytest.mark.parametrize(
+    "code,match",
+    [
+        ("x = 1\nraise RuntimeError('no licence')\n", "raised RuntimeError: no licence (at "),
+        ("def f(:\n    pass\n", "a syntax error at "),
+    ],
+)
+def test_an_import_module_that_fails_is_one_line(tmp_path, code, match):
+    (tmp_path / "broken.py").write_text(code)
+    line = _one_line(_jaxsmc("--import", "broken", "list", cwd=tmp_path), 2, "--import broken")
+    assert match in line and "broken.py:" in line, line
+
+
+def test_control_dt_not_dividing_the_horizon_says_so(tmp_path):
+    r = _jaxsmc("simulate", "flexarm-regulation", "--set", "t_final=0.2", "--set",
+                "control_dt=0.003", cwd=tmp_path)  # fmt: skip
+    line = _one_line(r, 2, "must be a whole number of control periods control_dt=0.003")
+    assert "log_every" not in line and "t_final=0.198 or 0.201" in line, line
+
+
+@pytest.mark.parametrize(
+    "setting,field",
+    [("params.Ks1=1e39", "params.Ks1 = 1e+39"), ("x0=[0,-1e39,0,0,0,0,0,0]", "x0[1] = -1e+39")],
+)
+def test_a_value_past_float32_is_refused_naming_it(tmp_path, setting, field):
+    r = _jaxsmc("montecarlo", "flexarm-regulation", "--samples", "2", "--set", setting,
+                cwd=tmp_path)  # fmt: skip
+    assert field + " overflows float32" in _one_line(r, 2, field)
+
+
+def test_a_plot_format_matplotlib_cannot_write_is_refused_before_the_run(tmp_path):
+    r = _jaxsmc("simulate", "flexarm-regulation", "--plot", "arm.txt", cwd=tmp_path)
+    _one_line(r, 2, "--plot arm.txt: matplotlib writes no .txt figure")
+    assert r.stdout == "" and not (tmp_path / "arm.txt").exists()  # nothing ran
+
+
+def test_a_file_that_is_not_utf8_is_named(tmp_path):
+    (tmp_path / "g.json").write_bytes(b'{"format": "jaxsmc-gains/1", "controller": "caf\xe9"}')
+    (tmp_path / "d.toml").write_bytes(b'[entries."params.Ks1"]\nlow = 0.7  # caf\xe9\n')
+    r = _jaxsmc("simulate", "flexarm-regulation", "--gains", "g.json", cwd=tmp_path)
+    _one_line(r, 2, "gains file g.json is not UTF-8 text (byte 0xe9")
+    r = _jaxsmc("montecarlo", "flexarm-regulation", "--samples", "2", "--dispersion", "d.toml",
+                cwd=tmp_path)  # fmt: skip
+    _one_line(r, 2, "dispersion file d.toml is not UTF-8 text (byte 0xe9")
+
+
+def _umask(mask):
+    return lambda: os.umask(mask)
+
+
+def test_a_folder_missing_only_its_manifest_is_described_and_files_are_0644(tmp_path):
+    """Every file of a study (atomically written ones included) gets the mode the umask gives
+    (0644, 0640 under umask 027), not mkstemp's 0600; a study folder missing only its manifest
+    (or its study.json) is described as such, not as a foreign folder."""
+    cmd = ["montecarlo", "flexarm-regulation", "--samples", "4", "--chunk-size", "2", "--set",
+           "t_final=0.1", "--envelope", "2", "--quiet", "--out", "mc"]  # fmt: skip
+    for mask, mode in ((0o022, 0o644), (0o027, 0o640)):
+        out = tmp_path / f"{mask:o}"
+        out.mkdir()
+        r = _jaxsmc(*cmd, cwd=out, preexec_fn=_umask(mask))
+        assert r.returncode == 0, r.stderr[-3000:]
+        r = _jaxsmc("simulate", "flexarm-regulation", "--set", "t_final=0.1", "--json", "a.json",
+                    "--plot", "a.png", cwd=out, preexec_fn=_umask(mask))  # fmt: skip
+        assert r.returncode == 0, r.stderr[-3000:]
+        files = [p for p in out.rglob("*") if p.is_file() and p.name != ".lock"]
+        assert len(files) > 10
+        modes = {str(p.relative_to(out)): oct(p.stat().st_mode & 0o777) for p in files}
+        assert set(modes.values()) == {oct(mode)}, modes
+    mc = tmp_path / "22" / "mc"
+    (mc / "runs" / "asosmc" / "manifest.json").rename(tmp_path / "manifest.json")
+    line = _one_line(_jaxsmc(*cmd, "--resume", cwd=mc.parent), 2, "mc/runs/asosmc holds")
+    assert "2 chunk(s), result.npz) but not its manifest.json" in line, line
+    assert "not a jaxsmc results folder" not in line, line
+    (tmp_path / "manifest.json").rename(mc / "runs" / "asosmc" / "manifest.json")
+    (mc / "study.json").unlink()
+    line = _one_line(_jaxsmc(*cmd, "--resume", cwd=mc.parent), 2, "mc holds a study's runs")
+    assert "(of asosmc) but not its study.json" in line, line
