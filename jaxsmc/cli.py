@@ -303,17 +303,43 @@ def _output_shapes(sc, sampler):
     return block_program(sc, sampler, seed_key(0)).out_info
 
 
-def _estimate(runs, sampler, n: int, out) -> dict:
+#: Bytes an .npz file spends per array beyond its data (zip entries, .npy header), at most.
+NPZ_ARRAY_BYTES = 512
+
+
+def _estimate(runs, sampler, n: int, out, chunk_size: int, seed: int, envelope: bool) -> dict:
+    """What a study costs: sample-steps, and the bytes it writes to ``out``, an estimate that errs
+    high (every file rounded up to the filesystem's blocks): the chunk files and result.npz of
+    each controller (binary, with the study record), their manifests, and the report (figures
+    and tables, ``report.report_bytes``)."""
     import jax
     import numpy as np
 
+    from jaxsmc.analysis.montecarlo import study
+    from jaxsmc.reporting.report import report_bytes
+
     res, inputs = _output_shapes(runs[0], sampler)
-    leaves = jax.tree_util.tree_leaves((res.metrics, res.fail_step, inputs))
-    per_sample = sum(int(np.prod(a.shape[1:])) * a.dtype.itemsize for a in leaves)
-    scalars = sum(int(np.prod(a.shape[1:])) for a in leaves)
+    arrays = jax.tree_util.tree_leaves((res.metrics, res.fail_step, inputs))
+    per_sample = sum(int(np.prod(a.shape[1:])) * a.dtype.itemsize for a in arrays)
+    width = lambda tree: sum(int(np.prod(a.shape[1:])) for a in jax.tree_util.tree_leaves(tree))  # noqa: E731
     steps = sum(sc.n_steps for sc in runs) * n
-    # Chunk files and result.npz (binary, twice) plus the CSV tables (~12 characters a number).
-    disk = len(runs) * n * (2 * per_sample + 12 * scalars)
+    files = []
+    for sc in runs:
+        record = len(json.dumps(study(sc, sampler, n, seed, chunk_size, None, program=False)))
+        manifest = 2 * record + 4096  # indented, with the program's digests and sources
+        overhead = NPZ_ARRAY_BYTES * (len(arrays) + 1)
+        files += [chunk_size * per_sample + overhead] * -(-n // chunk_size)
+        files += [n * per_sample + overhead + manifest, manifest]  # result.npz, manifest.json
+    files += report_bytes(
+        n,
+        len(runs),
+        len(runs[0].plant.error_names) or width(res.metrics),  # unnamed: at most the metrics'
+        width(res.metrics),
+        width(inputs),
+        envelope,
+    )
+    block = os.statvfs(_existing(Path(out))).f_frsize if out else 4096
+    disk = sum(-(-b // block) * block for b in files)
     free = shutil.disk_usage(_existing(Path(out))).free if out else None
     return {"sample_steps": steps, "disk": disk, "free": free, "metrics": sorted(res.metrics)}
 
@@ -422,7 +448,9 @@ def cmd_montecarlo(args) -> int:
     warnings = []
     for sc in runs:
         warnings += [w for w in prepare(sc, sampler) if w not in warnings]
-    est = _estimate(runs, sampler, args.samples, args.out)
+    n_chunk = check_run_size(args.samples, args.chunk_size)[1]
+    envelope = args.envelope is None or args.envelope > 0
+    est = _estimate(runs, sampler, args.samples, args.out, n_chunk, args.seed, envelope)
     if args.metric not in est["metrics"]:
         raise ValueError(
             f"--metric: unknown metric {args.metric!r}; this scenario has "

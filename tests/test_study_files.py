@@ -224,3 +224,86 @@ def test_a_folder_missing_only_its_manifest_is_described_and_files_are_0644(tmp_
     (mc / "study.json").unlink()
     line = _one_line(_jaxsmc(*cmd, "--resume", cwd=mc.parent), 2, "mc holds a study's runs")
     assert "(of asosmc) but not its study.json" in line, line
+
+
+# -- item 14: a full disk ---------------------------------------------------------------------
+def _limit_file_size(limit):
+    """A child whose files cannot grow past ``limit`` bytes (RLIMIT_FSIZE; Python ignores
+    SIGXFSZ, so a write past it fails with EFBIG, as a full disk fails a write with ENOSPC)."""
+    import resource
+
+    return lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+def _whole(folder: Path) -> list[str]:
+    """Every file under ``folder`` read back whole (JSON parses, .npz loads, a PNG ends in its
+    IEND chunk, a CSV's rows have the header's columns); no temporary left. The files' names."""
+    import numpy as np
+
+    names = []
+    for p in sorted(folder.rglob("*")):
+        if not p.is_file():
+            continue
+        names.append(str(p.relative_to(folder)))
+        assert not p.name.endswith(".tmp"), p
+        if p.suffix == ".json":
+            json.loads(p.read_text())
+        elif p.suffix == ".npz":
+            with np.load(p) as z:
+                [z[k] for k in z.files]
+        elif p.suffix == ".png":
+            assert p.read_bytes()[-8:-4] == b"IEND", p
+        elif p.suffix == ".csv":
+            rows = [r.split(",") for r in p.read_text().splitlines()]
+            assert rows and {len(r) for r in rows} == {len(rows[0])}, p
+    return names
+
+
+def _plan_bytes(stderr: str) -> float:
+    import re
+
+    m = re.search(r"~([\d.]+) (B|kB|MB|GB) on disk", stderr)
+    assert m, stderr
+    return float(m[1]) * 1024 ** ("B", "kB", "MB", "GB").index(m[2])
+
+
+def test_the_disk_estimate_counts_every_file_the_study_writes(tmp_path):
+    """The plan's "~X on disk" is at least what the study writes, figures and tables included
+    (as the disk counts it, in whole blocks), and not wildly more."""
+    cmd = ["montecarlo", "flexarm-tracking", "--samples", "64", "--chunk-size", "16", "--set",
+           "t_final=0.05", "--controllers", "smc,asosmc", "--envelope", "4",
+           "--out", "mc"]  # fmt: skip
+    r = _jaxsmc(*cmd, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    block = os.statvfs(tmp_path).f_frsize
+    files = [p for p in (tmp_path / "mc").rglob("*") if p.is_file()]
+    written = sum(-(-p.stat().st_size // block) * block for p in files)
+    estimate = _plan_bytes(r.stderr)
+    assert written <= estimate <= 10 * written, (written, estimate)
+
+
+def test_a_full_disk_leaves_every_file_whole_and_names_the_file(tmp_path):
+    """A study whose files cannot grow past 40 kB (its figures can't): exit 1, one line naming
+    the figure that could not be written, every file left whole (no truncated summary, table or
+    0-byte PNG), and the same command with --resume finishes the study once there is room.
+    ``simulate --json/--plot`` the same: no truncated JSON or PNG, an older file kept whole."""
+    cmd = ["montecarlo", "flexarm-regulation", "--samples", "8", "--chunk-size", "4", "--set",
+           "t_final=0.1", "--envelope", "2", "--quiet", "--out", "mc"]  # fmt: skip
+    r = _jaxsmc(*cmd, cwd=tmp_path, preexec_fn=_limit_file_size(40_000))
+    line = _one_line(r, 1, "cannot write mc/")
+    assert line.endswith(".png: File too large"), line
+    names = _whole(tmp_path / "mc")
+    assert "summary.json" in names and "runs/asosmc/result.npz" in names, names
+    assert line.split("cannot write mc/")[1].split(":")[0] not in names
+    r = _jaxsmc(*cmd, "--resume", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "report.md" in _whole(tmp_path / "mc")
+
+    sim = ["simulate", "flexarm-regulation", "--set", "t_final=0.5", "--log-every", "1"]
+    (tmp_path / "old.json").write_text('{"old": 1}')
+    for flag, path in (("--json", "old.json"), ("--plot", "a.png")):
+        r = _jaxsmc(*sim, flag, path, cwd=tmp_path, preexec_fn=_limit_file_size(20_000))
+        assert _one_line(r, 1, f"cannot write {path}").endswith(": File too large")
+    assert json.loads((tmp_path / "old.json").read_text()) == {"old": 1}
+    assert not (tmp_path / "a.png").exists()
+    assert not list(tmp_path.glob(".*.tmp"))

@@ -16,6 +16,10 @@ def _plt():
     return plt
 
 
+#: Resolution of every saved figure (dots per inch).
+DPI = 130
+
+
 def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float = 2.2, **kw):
     """A figure of ``rows`` × ``cols`` axes (always a 2-D array), ``row_height`` inches per row;
     ``kw`` goes to ``plt.subplots`` (x shared by default)."""
@@ -56,7 +60,7 @@ def save(fig, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     image = io.BytesIO()  # rendered before the write, so that the file is whole or absent
-    fig.savefig(image, dpi=130, format=path.suffix.lstrip(".").lower() or None)
+    fig.savefig(image, dpi=DPI, format=path.suffix.lstrip(".").lower() or None)
     _plt().close(fig)
     return write_atomic(path, image.getvalue())
 

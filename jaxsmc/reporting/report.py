@@ -84,6 +84,55 @@ def write_table(path: Path, table: dict) -> Path:
         return write_atomic(path.with_suffix(".csv"), text.getvalue())
 
 
+#: The report's figures' layouts (``plotting.new_figure`` arguments), which the disk estimate
+#: of a study reads too: the distributions; the envelopes, for n_e error components × n_c
+#: controllers; the metric against the top k inputs.
+_DISTRIBUTION = {"rows": 1, "cols": 2, "width": 11, "row_height": 3.2}
+
+
+def _envelope_layout(n_e: int, n_c: int) -> dict:
+    return {"rows": n_e, "cols": n_c, "width": max(9, 3.6 * n_c), "row_height": 2.2}
+
+
+def _inputs_layout(k: int) -> dict:
+    return {"rows": 1, "cols": k, "width": 4.4 * k, "row_height": 3.4}
+
+
+#: Bytes of a PNG figure per pixel, at most: 0.13-0.15 measured for the line figures (the
+#: distributions, the envelopes), 0.25-0.96 for the scatter of the inputs (0.96: 4 096 samples
+#: of five controllers, denser ones compress better again); the estimate counts these.
+LINE_BYTES_PER_PIXEL = 0.3
+SCATTER_BYTES_PER_PIXEL = 1.0
+#: Characters a table cell takes at most (``%.9g``: "-1.23456789e-05" and its comma).
+CELL_CHARS = 16
+
+
+def report_bytes(n: int, n_controllers: int, n_errors: int, n_metrics: int, n_inputs: int,
+                 envelope: bool) -> list[int]:  # fmt: skip
+    """Sizes of the files ``write_report`` writes (an estimate that errs high), for ``n``
+    samples, ``n_metrics`` metric components and ``n_inputs`` input columns per sample: the
+    figures, summary.json (650 bytes measured per metric component and controller, 1000
+    counted), report.md,
+    README.txt and the per-sample tables (as CSV, the larger format)."""
+    from jaxsmc.reporting.plotting import DPI
+
+    layouts = [(_DISTRIBUTION, LINE_BYTES_PER_PIXEL)]
+    if n_inputs:
+        layouts.append((_inputs_layout(min(3, n_inputs)), SCATTER_BYTES_PER_PIXEL))
+    if envelope:
+        layouts.append((_envelope_layout(n_errors, n_controllers), LINE_BYTES_PER_PIXEL))
+    sizes = [
+        int(rate * lay["width"] * DPI * (lay["row_height"] * lay["rows"] + 0.6) * DPI)
+        for lay, rate in layouts
+    ]
+    sizes.append(n_controllers * (1000 * n_metrics + 2048))  # summary.json
+    sizes += [4096 + 4096 * n_controllers, 4096]  # report.md (10 failures a controller), README
+    columns = 3 + n_metrics + n_inputs
+    sizes += [CELL_CHARS * (n + 1) * columns] * n_controllers  # samples_<controller>
+    sizes.append(CELL_CHARS * (n + 1) * (1 + n_inputs))  # inputs
+    return sizes
+
+
 ENVELOPE_FIGURE = "error_envelopes.png"
 INPUTS_FIGURE = "metric_vs_inputs.png"
 
@@ -230,7 +279,7 @@ def _distribution_figure(results, metric: str, out: Path):
     from jaxsmc.reporting.plotting import new_figure, save
 
     first = results[0]
-    fig, axes = new_figure(1, 2, width=11, row_height=3.2, sharex=False)
+    fig, axes = new_figure(**_DISTRIBUTION, sharex=False)
     drawn = False
     for mc in results:
         v = mc.total(metric)[~mc.failed]
@@ -291,7 +340,7 @@ def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, p
     names = plant.error_names or tuple(f"e{i}" for i in range(ne))
     # small multiples: one column per controller on the same axes, so bands never overlap
     nc = len(env)
-    fig, axes = new_figure(ne, nc, width=max(9, 3.6 * nc), row_height=2.2, sharey="row")
+    fig, axes = new_figure(**_envelope_layout(ne, nc), sharey="row")
     for j, (c, ev) in enumerate(env.items()):
         for i in range(ne):
             ax = axes[i, j]
@@ -360,7 +409,7 @@ def _inputs_figure(results, inputs: dict, top: list, metric: str, out: Path, cat
 
     first = results[0]
     ok = ~first.failed
-    fig, axes = new_figure(1, len(top), width=4.4 * len(top), row_height=3.4, sharex=False)
+    fig, axes = new_figure(**_inputs_layout(len(top)), sharex=False)
     positive = all((mc.total(metric)[~mc.failed] > 0).all() for mc in results)
     for ax, k in zip(axes[0], top):
         if k in cats:  # a categorical input: one box per category and controller
