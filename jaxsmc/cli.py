@@ -1117,7 +1117,7 @@ def main(argv=None) -> int:
     try:
         _use_cpu_cores(args.cpu_devices)
         _import_modules(args.imports or [])
-        rc = args.fn(args)
+        return args.fn(args)
     except ValueError as err:  # bad input: one line, exit 2
         print(f"jaxsmc: error: {err}", file=sys.stderr)
         return 2
@@ -1125,14 +1125,12 @@ def main(argv=None) -> int:
         where = f"{err.filename}: " if err.filename else ""
         print(f"jaxsmc: error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt as err:
+    except KeyboardInterrupt:
         if command:
             signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C changes nothing
-        print(f"jaxsmc: interrupted; {str(err) or _interrupt_note(args)}", file=sys.stderr)
-        rc = 130
-    if command and rc == 130:
-        _exit(130)
-    return rc
+            _exit(130, args)
+        print(f"jaxsmc: interrupted; {_interrupt_note(args)}", file=sys.stderr)
+        return 130
 
 
 #: After Ctrl-C, how long the main thread has to stop by itself before the command is ended.
@@ -1145,40 +1143,41 @@ def _watch_interrupts(args) -> None:
 
     Python raises KeyboardInterrupt in the main thread only between bytecodes, so not while XLA
     compiles or runs a chunk (minutes for a long reentry); a thread woken by the signal itself
-    (``signal.set_wakeup_fd``) gives the main thread ``GRACE_S`` to stop (tune keeps its steps
-    that way), then ends the process: between two file writes (every file is written atomically
-    under ``storage.WRITING``), so each is whole, and with ``os._exit``, as the main thread does
-    too, because the interpreter's teardown while XLA's threads still run crashed (SIGSEGV)."""
+    (``signal.set_wakeup_fd``) gives the main thread ``GRACE_S`` to stop by itself, then ends the
+    process: between two file writes (every file is written atomically under
+    ``storage.WRITING``), so each is whole, and with ``os._exit``, as the main thread does too,
+    because the interpreter's teardown while XLA's threads still run crashed (SIGSEGV)."""
     r, w = socket.socketpair()
     w.setblocking(False)
     signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
 
-    def watch():
+    def watch(r, w):  # holds w too: the wakeup socket lives as long as the process
         while signal.SIGINT not in r.recv(64):
             pass
         time.sleep(GRACE_S)
-        print(f"\njaxsmc: interrupted; {_interrupt_note(args)}", file=sys.stderr)
-        _exit(130)
+        _exit(130, args)
 
-    threading.Thread(target=watch, name="jaxsmc-interrupt", daemon=True).start()
+    threading.Thread(target=watch, args=(r, w), name="jaxsmc-interrupt", daemon=True).start()
 
 
-def _exit(rc: int) -> None:
-    """End the process now, output flushed, never in the middle of writing a file."""
+def _exit(rc: int, args) -> None:
+    """Say what the interrupted command keeps and end the process now: once (the main thread
+    and the watcher may both get here), on a line of its own (a progress bar may be open),
+    output flushed, never in the middle of writing a file."""
     from jaxsmc.analysis.storage import WRITING
 
     with _EXITING, WRITING:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            bars = getattr(sys.modules.get("tqdm.std"), "tqdm", None)
+            before = "\n" if bars is not None and len(getattr(bars, "_instances", ())) else ""
+            print(f"{before}jaxsmc: interrupted; {_interrupt_note(args)}", file=sys.stderr)
+            sys.stderr.flush()
         os._exit(rc)
 
 
 def _interrupt_note(args) -> str:
-    """What an interrupted command keeps, in words (a command may set ``args.on_interrupt``)."""
-    note = getattr(args, "on_interrupt", None)
-    if note is not None:
-        return note()
+    """What an interrupted command keeps, in words."""
     out = getattr(args, "out", None)
     if args.command != "montecarlo":
         return "no file is left half-written"

@@ -7,6 +7,7 @@ wrong.
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -307,3 +308,112 @@ def test_a_full_disk_leaves_every_file_whole_and_names_the_file(tmp_path):
     assert json.loads((tmp_path / "old.json").read_text()) == {"old": 1}
     assert not (tmp_path / "a.png").exists()
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+# -- item 15: Ctrl-C in every phase ------------------------------------------------------------
+def _interrupt(args, cwd, ready, delay=0.0, timeout=300):
+    """Run ``jaxsmc ARGS``, send it SIGINT (Ctrl-C) ``delay`` s after ``ready(stderr so far)``
+    holds; (exit code, stderr, seconds from the signal to the exit)."""
+    import signal
+    import threading
+    import time
+
+    p = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from jaxsmc.cli import main; sys.exit(main())", *args],
+        cwd=cwd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    got = []
+    reader = threading.Thread(
+        target=lambda: got.extend(iter(lambda: p.stderr.read1(4096), b"")), daemon=True
+    )
+    reader.start()
+    text = lambda: b"".join(got).decode(errors="replace")  # noqa: E731
+    deadline = time.monotonic() + timeout
+    try:
+        while not ready(text()):
+            assert p.poll() is None, f"ended (rc {p.returncode}) before the phase: {text()}"
+            assert time.monotonic() < deadline, text()
+            time.sleep(0.02)
+        time.sleep(delay)
+        p.send_signal(signal.SIGINT)
+        sent = time.monotonic()
+        rc = p.wait(timeout=60)
+    finally:
+        p.kill()
+    reader.join(5)
+    return rc, text(), time.monotonic() - sent
+
+
+#: Users' modules that take their time to import (they read a large table, say); the stubborn
+#: one swallows Ctrl-C, as a library's ``except BaseException`` or a callback on XLA's threads
+#: does, so that only the command's own watcher can end it.
+SLOW_MODULES = {
+    "slow": "import pathlib, time\npathlib.Path('ready').touch()\ntime.sleep(60)\n",
+    "stubborn": "import pathlib, time\npathlib.Path('ready').touch()\nfor _ in range(600):\n"
+    "    try:\n        time.sleep(0.1)\n    except KeyboardInterrupt:\n        pass\n",
+}
+
+MC = ["montecarlo", "flexarm-regulation", "--set", "t_final=1", "--envelope", "4"]
+PHASES = {
+    # phase: (arguments, when to send Ctrl-C (stderr, cwd), delay)
+    "importing": (["--import", "slow", *MC, "--samples", "8", "--out", "mc"],
+                  lambda err, cwd: (cwd / "ready").exists(), 0.5),
+    "importing, Ctrl-C swallowed": (["--import", "stubborn", *MC, "--samples", "8"],
+                                    lambda err, cwd: (cwd / "ready").exists(), 0.5),
+    "compiling": ([*MC, "--samples", "16", "--chunk-size", "1", "--out", "mc"],
+                  lambda err, cwd: "plan:" in err, 0.5),
+    "compiling, no --out": ([*MC[:-2], "--samples", "16", "--chunk-size", "1"],
+                            lambda err, cwd: "plan:" in err, 1.0),
+    "comparing": ([*MC, "--controllers", "smc,asosmc", "--samples", "16", "--chunk-size", "1",
+                   "--out", "mc"], lambda err, cwd: any(cwd.glob("mc/runs/*/chunks/*.npz")), 0),
+    "reporting": ([*MC, "--samples", "8", "--out", "mc"],
+                  lambda err, cwd: (cwd / "mc" / "summary.json").exists(), 0),
+    "simulate, compiling": (["simulate", "flexarm-regulation", "--set", "t_final=300",
+                             "--log-every", "1000"], lambda err, cwd: "compiling" in err, 0.3),
+    "simulate, running": (["simulate", "flexarm-regulation", "--set", "t_final=300",
+                           "--log-every", "1000", "--json", "a.json"],
+                          lambda err, cwd: re.search(r"[1-9]\d*%\|", err), 0),
+}  # fmt: skip
+
+
+def _kept(cwd: Path, args) -> str:
+    """The line an interrupted command must end with, from what it left on disk."""
+    if args[0] == "simulate":
+        return "jaxsmc: interrupted; no file is left half-written"
+    if "--out" not in args:
+        return (
+            "jaxsmc: interrupted; nothing is kept (give --out DIR to keep the finished chunks "
+            "and --resume them)"
+        )
+    if not (cwd / "mc" / "study.json").exists():
+        return "jaxsmc: interrupted; nothing was written to mc"
+    done = len(list(cwd.glob("mc/runs/*/chunks/chunk_*.npz")))
+    kept = f"{done} finished chunk(s) are kept in mc" if done else "no chunk had finished"
+    return f"jaxsmc: interrupted; {kept}; rerun the same command with --resume to continue"
+
+
+@pytest.mark.parametrize("phase", list(PHASES))
+def test_ctrl_c_in_every_phase_exits_130_with_what_is_kept(tmp_path, phase):
+    """Ctrl-C while a user's module imports (one that swallows it too), while the batch
+    compiles (with --out and without), while a comparison runs its chunks, while the report is
+    written, while a simulation compiles and while it runs: exit code 130 within seconds (no
+    SIGSEGV, no traceback), a last line that says what is kept, as the folder shows it, and
+    every file whole; an interrupted comparison resumes."""
+    args, ready, delay = PHASES[phase]
+    for name, code in SLOW_MODULES.items():
+        (tmp_path / f"{name}.py").write_text(code)
+    rc, err, took = _interrupt(args, tmp_path, lambda err: ready(err, tmp_path), delay)
+    assert rc == 130, (rc, err[-3000:])
+    assert err.rstrip().splitlines()[-1] == _kept(tmp_path, args), err[-3000:]
+    assert "Traceback" not in err and took < 15, (took, err[-3000:])
+    if "swallowed" in phase:  # the watcher ended it, once the main thread had its chance
+        from jaxsmc.cli import GRACE_S
+
+        assert took >= GRACE_S, took
+    if (tmp_path / "mc").exists():
+        _whole(tmp_path / "mc")
+    assert not (tmp_path / "a.json").exists()
+    if phase == "comparing":
+        r = _jaxsmc(*args, "--resume", "--quiet", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert "report.md" in _whole(tmp_path / "mc")
