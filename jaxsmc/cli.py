@@ -321,7 +321,10 @@ def _estimate(runs, sampler, n: int, out, chunk_size: int, seed: int, envelope: 
     res, inputs = _output_shapes(runs[0], sampler)
     arrays = jax.tree_util.tree_leaves((res.metrics, res.fail_step, inputs))
     per_sample = sum(int(np.prod(a.shape[1:])) * a.dtype.itemsize for a in arrays)
-    width = lambda tree: sum(int(np.prod(a.shape[1:])) for a in jax.tree_util.tree_leaves(tree))  # noqa: E731
+
+    def width(tree) -> int:  # numbers per sample
+        return sum(int(np.prod(a.shape[1:])) for a in jax.tree_util.tree_leaves(tree))
+
     steps = sum(sc.n_steps for sc in runs) * n
     files = []
     for sc in runs:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import json
 import os
 import socket
@@ -32,8 +33,10 @@ class ResultsFolderError(ValueError):
 WRITING = threading.RLock()
 
 
+@functools.cache
 def _mode() -> int:
-    """The bits an ordinary new file gets (0666 less the umask), not mkstemp's 0600."""
+    """The bits an ordinary new file gets (0666 less the umask), not mkstemp's 0600 (read once:
+    reading the umask sets it, for every thread)."""
     umask = os.umask(0o022)
     os.umask(umask)
     return 0o666 & ~umask
