@@ -13,8 +13,13 @@ import contextlib
 import hashlib
 import json
 import math
+import os
 import shutil
+import signal
+import socket
 import sys
+import threading
+import time
 from pathlib import Path
 
 from jaxsmc.version import __version__
@@ -165,7 +170,7 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     import jaxsmc as js
-    from jaxsmc.analysis.storage import check_writable
+    from jaxsmc.analysis.storage import check_writable, write_atomic
     from jaxsmc.sim.rollout import check_log_every, log_interval
 
     tuned = _gains_file(args)
@@ -210,6 +215,10 @@ def cmd_simulate(args) -> int:
     for what, path in (("--json", args.json), ("--plot", args.plot)):
         if path:
             check_writable(path, what, folder=False)
+    if args.plot:
+        from jaxsmc.reporting.plotting import check_format
+
+        check_format(args.plot, "--plot")
     for w in js.scenarios.check(sc):  # legal but probably not meant, e.g. a fault past t_final
         print(f"jaxsmc: warning: {w}", file=sys.stderr)
     if args.sample is None:
@@ -252,7 +261,8 @@ def cmd_simulate(args) -> int:
             + ("" if tr.log_fail_step == tr.fail_step else f", and it {own}")
         )
     if args.json:
-        Path(args.json).write_text(
+        write_atomic(
+            args.json,
             json.dumps(
                 {
                     "scenario": sc.name,
@@ -282,7 +292,7 @@ def cmd_simulate(args) -> int:
                     "signals": _jsonable(tr.signals),
                 },
                 indent=1,
-            )
+            ),
         )
         print(f"wrote {args.json}")
     if args.plot:
@@ -338,27 +348,54 @@ def _controller_names(args, sc) -> list[str]:
 
 
 def _output_shapes(sc, sampler):
-    """Per-sample output shapes of a Monte-Carlo rollout, traced (not run)."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxsmc.sim.batch import batch_rollout
+    """Per-lane output shapes of a Monte-Carlo block, from its lowered program (traced, not run:
+    the study's fingerprint and its first block reuse this trace)."""
+    from jaxsmc.sim.batch import block_program
     from jaxsmc.sim.keys import seed_key
 
-    return jax.eval_shape(lambda: batch_rollout(sc, sampler, seed_key(0), jnp.zeros(1, jnp.int32)))
+    return block_program(sc, sampler, seed_key(0)).out_info
 
 
-def _estimate(runs, sampler, n: int, out) -> dict:
+#: Bytes an .npz file spends per array beyond its data (zip entries, .npy header), at most.
+NPZ_ARRAY_BYTES = 512
+
+
+def _estimate(runs, sampler, n: int, out, chunk_size: int, seed: int, envelope: bool) -> dict:
+    """What a study costs: sample-steps, and the bytes it writes to ``out``, an estimate that errs
+    high (every file rounded up to the filesystem's blocks): the chunk files and result.npz of
+    each controller (binary, with the study record), their manifests, and the report (figures
+    and tables, ``report.report_bytes``)."""
     import jax
     import numpy as np
 
+    from jaxsmc.analysis.montecarlo import study
+    from jaxsmc.reporting.report import report_bytes
+
     res, inputs = _output_shapes(runs[0], sampler)
-    leaves = jax.tree_util.tree_leaves((res.metrics, res.fail_step, inputs))
-    per_sample = sum(int(np.prod(a.shape[1:])) * a.dtype.itemsize for a in leaves)
-    scalars = sum(int(np.prod(a.shape[1:])) for a in leaves)
+    arrays = jax.tree_util.tree_leaves((res.metrics, res.fail_step, inputs))
+    per_sample = sum(int(np.prod(a.shape[1:])) * a.dtype.itemsize for a in arrays)
+
+    def width(tree) -> int:  # numbers per sample
+        return sum(int(np.prod(a.shape[1:])) for a in jax.tree_util.tree_leaves(tree))
+
     steps = sum(sc.n_steps for sc in runs) * n
-    # Chunk files and result.npz (binary, twice) plus the CSV tables (~12 characters a number).
-    disk = len(runs) * n * (2 * per_sample + 12 * scalars)
+    files = []
+    for sc in runs:
+        record = len(json.dumps(study(sc, sampler, n, seed, chunk_size, None, program=False)))
+        manifest = 2 * record + 4096  # indented, with the program's digests and sources
+        overhead = NPZ_ARRAY_BYTES * (len(arrays) + 1)
+        files += [chunk_size * per_sample + overhead] * -(-n // chunk_size)
+        files += [n * per_sample + overhead + manifest, manifest]  # result.npz, manifest.json
+    files += report_bytes(
+        n,
+        len(runs),
+        len(runs[0].plant.error_names) or width(res.metrics),  # unnamed: at most the metrics'
+        width(res.metrics),
+        width(inputs),
+        envelope,
+    )
+    block = os.statvfs(_existing(Path(out))).f_frsize if out else 4096
+    disk = sum(-(-b // block) * block for b in files)
     free = shutil.disk_usage(_existing(Path(out))).free if out else None
     return {"sample_steps": steps, "disk": disk, "free": free, "metrics": sorted(res.metrics)}
 
@@ -423,6 +460,14 @@ def _check_study_folder(out: Path, record: dict, resume: bool) -> None:
                 "--out"
             )
     elif out.exists() and any(p.name != LOCK for p in out.iterdir()):
+        runs = sorted(p.parent.name for p in out.glob("runs/*/manifest.json"))
+        if runs:
+            raise ResultsFolderError(
+                f"{out} holds a study's runs (of {', '.join(runs)}) but not its {STUDY}, which "
+                "records the command's settings, so they cannot be checked against this command "
+                f"nor resumed; restore {out / STUDY} to resume, or use another --out (the files "
+                "stay as they are)"
+            )
         raise ResultsFolderError(
             f"{out} exists, is not empty and is not a jaxsmc results folder; use another --out"
         )
@@ -459,7 +504,9 @@ def cmd_montecarlo(args) -> int:
     warnings = []
     for sc in runs:
         warnings += [w for w in prepare(sc, sampler) if w not in warnings]
-    est = _estimate(runs, sampler, args.samples, args.out)
+    n_chunk = check_run_size(args.samples, args.chunk_size)[1]
+    envelope = args.envelope is None or args.envelope > 0
+    est = _estimate(runs, sampler, args.samples, args.out, n_chunk, args.seed, envelope)
     if args.metric not in est["metrics"]:
         raise ValueError(
             f"--metric: unknown metric {args.metric!r}; this scenario has "
@@ -686,9 +733,9 @@ def cmd_tune(args) -> int:
             selection=args.select,
             resume=args.resume,
         )
-    except TuneInterrupted as err:  # tune's own line: it keeps steps, no chunks
-        print(f"jaxsmc: interrupted; {err}", file=sys.stderr)
-        return 130
+    except TuneInterrupted as err:  # tune's own line (it keeps steps, no chunks), said by main
+        args.interrupt_note = str(err)
+        raise
     print(result.headline())
     if args.out:
         print(f"gains: {Path(args.out) / 'gains.json'}")
@@ -1123,6 +1170,31 @@ def _import_modules(names) -> None:
             importlib.import_module(name)
         except ImportError as err:
             raise ValueError(f"--import {name}: cannot import it ({err})") from err
+        except SyntaxError as err:
+            raise ValueError(
+                f"--import {name}: a syntax error at {err.filename}:{err.lineno}: {err.msg}"
+            ) from err
+        except Exception as err:  # noqa: BLE001 - whatever the user's module raises
+            raise ValueError(
+                f"--import {name}: importing it raised {type(err).__name__}: {err} "
+                f"(at {_user_line(err)})"
+            ) from err
+
+
+def _user_line(err: BaseException) -> str:
+    """FILE:LINE of the deepest frame of an exception in the user's code (not Python's import
+    machinery, nor jaxsmc or a library it calls)."""
+    import traceback
+
+    frames = traceback.extract_tb(err.__traceback__)
+    own = [
+        f
+        for f in frames
+        if not f.filename.startswith("<") and "site-packages" not in f.filename
+        and not f.filename.startswith(str(Path(__file__).parent))
+    ]  # fmt: skip
+    f = (own or frames)[-1]
+    return f"{f.filename}:{f.lineno}"
 
 
 @contextlib.contextmanager
@@ -1151,10 +1223,13 @@ def _one_line_warnings():
 
 
 def main(argv=None) -> int:
+    command = argv is None  # the `jaxsmc` process itself, not a call from Python (a notebook)
     args = build_parser().parse_args(argv)
     if getattr(args, "resume", False) and not args.out:
         print("jaxsmc: error: --resume needs --out DIR", file=sys.stderr)
         return 2
+    if command:
+        _watch_interrupts(args)
     try:
         _use_cpu_cores(args.cpu_devices)
         _import_modules(args.imports or [])
@@ -1164,11 +1239,78 @@ def main(argv=None) -> int:
         print(f"jaxsmc: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:  # a full disk or a vanished folder mid-run: one line, exit 1
-        print(f"jaxsmc: error: {err}", file=sys.stderr)
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"jaxsmc: error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("jaxsmc: interrupted; finished chunks are kept, rerun with --resume", file=sys.stderr)
+        if command:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C changes nothing
+            _exit(130, args)
+        print(f"jaxsmc: interrupted; {_interrupt_note(args)}", file=sys.stderr)
         return 130
+
+
+#: After Ctrl-C, how long the main thread has to stop by itself before the command is ended.
+GRACE_S = 1.0
+_EXITING = threading.Lock()
+
+
+def _watch_interrupts(args) -> None:
+    """End the command within ``GRACE_S`` of a Ctrl-C, in every phase, with exit code 130.
+
+    Python raises KeyboardInterrupt in the main thread only between bytecodes, so not while XLA
+    compiles or runs a chunk (minutes for a long reentry); a thread woken by the signal itself
+    (``signal.set_wakeup_fd``) gives the main thread ``GRACE_S`` to stop by itself, then ends the
+    process: between two file writes (every file is written atomically under
+    ``storage.WRITING``), so each is whole, and with ``os._exit``, as the main thread does too,
+    because the interpreter's teardown while XLA's threads still run crashed (SIGSEGV)."""
+    r, w = socket.socketpair()
+    w.setblocking(False)
+    signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+
+    def watch(r, w):  # holds w too: the wakeup socket lives as long as the process
+        while signal.SIGINT not in r.recv(64):
+            pass
+        time.sleep(GRACE_S)
+        _exit(130, args)
+
+    threading.Thread(target=watch, args=(r, w), name="jaxsmc-interrupt", daemon=True).start()
+
+
+def _exit(rc: int, args) -> None:
+    """Say what the interrupted command keeps and end the process now: once (the main thread
+    and the watcher may both get here), on a line of its own (a progress bar may be open),
+    output flushed, never in the middle of writing a file."""
+    from jaxsmc.analysis.storage import WRITING
+
+    with _EXITING, WRITING:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            bars = getattr(sys.modules.get("tqdm.std"), "tqdm", None)
+            before = "\n" if bars is not None and len(getattr(bars, "_instances", ())) else ""
+            print(f"{before}jaxsmc: interrupted; {_interrupt_note(args)}", file=sys.stderr)
+            sys.stderr.flush()
+        os._exit(rc)
+
+
+def _interrupt_note(args) -> str:
+    """What an interrupted command keeps, in words."""
+    if getattr(args, "interrupt_note", None):  # the command said it itself
+        return args.interrupt_note
+    out = getattr(args, "out", None)
+    if args.command == "tune":  # the watcher ended it before tune could say
+        from jaxsmc.analysis.tune import _interrupted
+
+        return _interrupted(out, args.steps)
+    if args.command != "montecarlo":
+        return "no file is left half-written"
+    if not out:
+        return "nothing is kept (give --out DIR to keep the finished chunks and --resume them)"
+    if not (Path(out) / STUDY).exists():
+        return f"nothing was written to {out}"
+    done = len(list(Path(out).glob("runs/*/chunks/chunk_*.npz")))
+    kept = f"{done} finished chunk(s) are kept in {out}" if done else "no chunk had finished"
+    return f"{kept}; rerun the same command with --resume to continue"
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["plot_trajectory", "new_figure", "save"]
+__all__ = ["plot_trajectory", "new_figure", "save", "check_format"]
 
 
 def _plt():
@@ -14,6 +14,10 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: Resolution of every saved figure (dots per inch).
+DPI = 130
 
 
 def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float = 2.2, **kw):
@@ -31,14 +35,34 @@ def new_figure(rows: int, cols: int = 1, width: float = 8.0, row_height: float =
     return fig, axes
 
 
+def check_format(path, what: str = "figure") -> None:
+    """A ValueError naming ``what`` unless matplotlib writes ``path``'s suffix (png, pdf, svg,
+    ...; none: png), so that a command refuses it before its run, not after."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    suffix = Path(path).suffix.lstrip(".").lower()
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if suffix and suffix not in formats:
+        raise ValueError(
+            f"{what} {path}: matplotlib writes no .{suffix} figure; use one of "
+            f"{', '.join(sorted(formats))} (e.g. {Path(path).with_suffix('.png')})"
+        )
+
+
 def save(fig, path) -> Path:
-    """Write ``fig`` to ``path`` (folders created, tight layout, 130 dpi) and close it."""
+    """Write ``fig`` to ``path`` atomically (folders created, tight layout, 130 dpi, the format
+    of its suffix) and close it."""
+    import io
+
+    from jaxsmc.analysis.storage import write_atomic
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    image = io.BytesIO()  # rendered before the write, so that the file is whole or absent
+    fig.savefig(image, dpi=DPI, format=path.suffix.lstrip(".").lower() or None)
     _plt().close(fig)
-    return path
+    return write_atomic(path, image.getvalue())
 
 
 def plot_trajectory(tr, path, title: str | None = None) -> Path:

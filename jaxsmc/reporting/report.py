@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmc.analysis.montecarlo import MonteCarloResult
+from jaxsmc.analysis.storage import write_atomic
 from jaxsmc.metrics import ERROR_KEYS
 from jaxsmc.reporting.stats import spearman
 
@@ -70,18 +72,65 @@ def write_table(path: Path, table: dict) -> Path:
         import pandas as pd
         import pyarrow  # noqa: F401
 
-        path = path.with_suffix(".parquet")
-        pd.DataFrame(table).to_parquet(path)
-        return path
+        frame = pd.DataFrame(table)
+        return write_atomic(path.with_suffix(".parquet"), frame.to_parquet)
     except ImportError:
-        path = path.with_suffix(".csv")
+        text = io.StringIO(newline="")
+        w = csv.writer(text)
         keys = list(table)
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(keys)
-            for row in zip(*(table[k] for k in keys)):
-                w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
-        return path
+        w.writerow(keys)
+        for row in zip(*(table[k] for k in keys)):
+            w.writerow([f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row])
+        return write_atomic(path.with_suffix(".csv"), text.getvalue())
+
+
+#: The report's figures' layouts (``plotting.new_figure`` arguments), which the disk estimate
+#: of a study reads too: the distributions; the envelopes, for n_e error components × n_c
+#: controllers; the metric against the top k inputs.
+_DISTRIBUTION = {"rows": 1, "cols": 2, "width": 11, "row_height": 3.2}
+
+
+def _envelope_layout(n_e: int, n_c: int) -> dict:
+    return {"rows": n_e, "cols": n_c, "width": max(9, 3.6 * n_c), "row_height": 2.2}
+
+
+def _inputs_layout(k: int) -> dict:
+    return {"rows": 1, "cols": k, "width": 4.4 * k, "row_height": 3.4}
+
+
+#: Bytes of a PNG figure per pixel, at most: 0.13-0.15 measured for the line figures (the
+#: distributions, the envelopes), 0.25-0.96 for the scatter of the inputs (0.96: 4 096 samples
+#: of five controllers, denser ones compress better again); the estimate counts these.
+LINE_BYTES_PER_PIXEL = 0.3
+SCATTER_BYTES_PER_PIXEL = 1.0
+#: Characters a table cell takes at most (``%.9g``: "-1.23456789e-05" and its comma).
+CELL_CHARS = 16
+
+
+def report_bytes(n: int, n_controllers: int, n_errors: int, n_metrics: int, n_inputs: int,
+                 envelope: bool) -> list[int]:  # fmt: skip
+    """Sizes of the files ``write_report`` writes (an estimate that errs high), for ``n``
+    samples, ``n_metrics`` metric components and ``n_inputs`` input columns per sample: the
+    figures, summary.json (650 bytes measured per metric component and controller, 1000
+    counted), report.md,
+    README.txt and the per-sample tables (as CSV, the larger format)."""
+    from jaxsmc.reporting.plotting import DPI
+
+    layouts = [(_DISTRIBUTION, LINE_BYTES_PER_PIXEL)]
+    if n_inputs:
+        layouts.append((_inputs_layout(min(3, n_inputs)), SCATTER_BYTES_PER_PIXEL))
+    if envelope:
+        layouts.append((_envelope_layout(n_errors, n_controllers), LINE_BYTES_PER_PIXEL))
+    sizes = [
+        int(rate * lay["width"] * DPI * (lay["row_height"] * lay["rows"] + 0.6) * DPI)
+        for lay, rate in layouts
+    ]
+    sizes.append(n_controllers * (1000 * n_metrics + 2048))  # summary.json
+    sizes += [4096 + 4096 * n_controllers, 4096]  # report.md (10 failures a controller), README
+    columns = 3 + n_metrics + n_inputs
+    sizes += [CELL_CHARS * (n + 1) * columns] * n_controllers  # samples_<controller>
+    sizes.append(CELL_CHARS * (n + 1) * (1 + n_inputs))  # inputs
+    return sizes
 
 
 ENVELOPE_FIGURE = "error_envelopes.png"
@@ -138,7 +187,7 @@ def write_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summaries = {mc.controller: mc.summary() for mc in results}
-    (out / "summary.json").write_text(json.dumps(summaries, indent=2))
+    write_atomic(out / "summary.json", json.dumps(summaries, indent=2))
     files = _write_tables(results, out)
     figs = [_distribution_figure(results, metric, out)]
     n_envelope = min(int(n_envelope), results[0].n)
@@ -173,8 +222,7 @@ def write_report(
     mine = {*out.glob("*_distribution.png"), out / ENVELOPE_FIGURE, out / INPUTS_FIGURE}
     for png in mine - {out / f for _, f in figs}:
         png.unlink(missing_ok=True)
-    path = out / "report.md"
-    path.write_text("\n".join(lines))
+    path = write_atomic(out / "report.md", "\n".join(lines))
     write_readme(out)
     return path
 
@@ -213,9 +261,7 @@ def write_readme(out) -> Path:
     for name in names:
         text = next((t for pat, t in _FILES if fnmatch.fnmatch(name, pat)), "")
         lines.append(f"{name:28s} {text}".rstrip())
-    path = out / "README.txt"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_atomic(out / "README.txt", "\n".join(lines) + "\n")
 
 
 def _write_tables(results, out: Path) -> str:
@@ -233,7 +279,7 @@ def _distribution_figure(results, metric: str, out: Path):
     from jaxsmc.reporting.plotting import new_figure, save
 
     first = results[0]
-    fig, axes = new_figure(1, 2, width=11, row_height=3.2, sharex=False)
+    fig, axes = new_figure(**_DISTRIBUTION, sharex=False)
     drawn = False
     for mc in results:
         v = mc.total(metric)[~mc.failed]
@@ -294,7 +340,7 @@ def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, p
     names = plant.error_names or tuple(f"e{i}" for i in range(ne))
     # small multiples: one column per controller on the same axes, so bands never overlap
     nc = len(env)
-    fig, axes = new_figure(ne, nc, width=max(9, 3.6 * nc), row_height=2.2, sharey="row")
+    fig, axes = new_figure(**_envelope_layout(ne, nc), sharey="row")
     for j, (c, ev) in enumerate(env.items()):
         for i in range(ne):
             ax = axes[i, j]
@@ -363,7 +409,7 @@ def _inputs_figure(results, inputs: dict, top: list, metric: str, out: Path, cat
 
     first = results[0]
     ok = ~first.failed
-    fig, axes = new_figure(1, len(top), width=4.4 * len(top), row_height=3.4, sharex=False)
+    fig, axes = new_figure(**_inputs_layout(len(top)), sharex=False)
     positive = all((mc.total(metric)[~mc.failed] > 0).all() for mc in results)
     for ax, k in zip(axes[0], top):
         if k in cats:  # a categorical input: one box per category and controller
