@@ -16,6 +16,7 @@ def _cli(*args, timeout=600):
     return r.stdout
 
 
+@pytest.mark.slow
 def test_help_and_list():
     out = _cli("--help")
     for cmd in ("list", "simulate", "montecarlo", "bench"):
@@ -35,6 +36,7 @@ def test_help_and_list():
     assert r.returncode == 0 and "montecarlo" in r.stdout  # python -m jaxsmc works too
 
 
+@pytest.mark.slow
 def test_simulate_writes_json_and_plot(tmp_path):
     j, png = tmp_path / "run.json", tmp_path / "run.png"
     out = _cli(
@@ -143,6 +145,7 @@ def test_montecarlo_progress_and_envelopes_as_typed(tmp_path):
     assert (tmp_path / "a" / "error_envelopes.png").exists()
 
 
+@pytest.mark.slow
 def test_import_makes_a_users_scenarios_visible(tmp_path):
     """`jaxsmc --import MODULE ...`: a scenario registered in the user's own module (found in the
     folder the command is typed in) runs like a built-in one; an unknown module is one line, 2."""

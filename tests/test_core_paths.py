@@ -52,6 +52,7 @@ def _cache_sizes():
     )
 
 
+@pytest.mark.slow
 def test_second_identical_call_compiles_nothing():
     sc, samp = _scenario(), js.scenarios.sampler(NAME)
 

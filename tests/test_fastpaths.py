@@ -76,6 +76,7 @@ def _fast_close_to_plain_and_block_invariant(fast, plain, samp, n, rtol, alone):
         np.testing.assert_array_equal(np.asarray(a)[0], np.asarray(got.metrics[name])[alone])
 
 
+@pytest.mark.slow
 def test_arm_fast_math_close_to_default_and_block_invariant():
     sc, samp = _arm(t_final=0.05, fast=False)
     scf, _ = _arm(t_final=0.05)
@@ -151,6 +152,7 @@ def test_forcing_gives_the_dynamics_exactly_and_at_the_integrators_stage_times(n
             )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["lv-multi-fault", "flexarm-tracking"])
 def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
     """The rollout with the hook against the same plant without it (forcing computed inside
@@ -173,6 +175,7 @@ def test_carried_forcing_matches_the_inline_dynamics_in_float64(name):
         assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(a)), key
 
 
+@pytest.mark.slow
 def test_lv_stage_forcing_is_the_forcing_at_each_stage_time():
     """The launch vehicle's ``stage_forcing`` (D's harmonics by angle addition from the step's
     start; sloshing and aerodynamics on, as the sampler draws them) against ``forcing`` at each

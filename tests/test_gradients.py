@@ -19,7 +19,15 @@ import jaxsmc as js
 
 CASES = [
     # scenario, controller, horizon (s), initial-state offset, switching width, gain changes
-    ("lv-multi-fault", "adaptive-sta", 0.3, {0: 0.1, 1: -0.08, 2: 0.09}, 5e-3, {"gamma_p": 1e6}),
+    pytest.param(  # the long tier: 11 s (the arm's case keeps a gain gradient in make test)
+        "lv-multi-fault",
+        "adaptive-sta",
+        0.3,
+        {0: 0.1, 1: -0.08, 2: 0.09},
+        5e-3,
+        {"gamma_p": 1e6},
+        marks=pytest.mark.slow,
+    ),
     ("flexarm-tracking", "asosmc", 0.2, {0: 0.05, 2: -0.04}, 0.5, {}),
 ]
 

@@ -288,6 +288,7 @@ def test_every_adaptive_state_stays_bounded_over_30_s(ctrl):
             assert v[late].max() <= 1.5 * v[mid].max() + 1e-3, (name, key)
 
 
+@pytest.mark.slow
 def test_fannc_gain_gradient_matches_central_differences():
     """d ISE/d Tp and d ISE/d k1 through js.rollout (float64, tanh switching, 0.3 s) against a
     Richardson-extrapolated central difference."""

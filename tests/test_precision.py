@@ -69,6 +69,7 @@ register("f32-arm", nominal, js.scenarios.sampler("flexarm-regulation"), "a floa
 """
 
 
+@pytest.mark.slow
 def test_cli_float64_run_names_the_float32_field(tmp_path):
     (tmp_path / "f32mod.py").write_text(MODULE)
     env = {**os.environ, "JAX_ENABLE_X64": "1"}

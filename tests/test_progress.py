@@ -38,6 +38,7 @@ def _same(a, b):
     assert np.array_equal(a.x_final, b.x_final)
 
 
+@pytest.mark.slow
 def test_ticks_reach_the_sink_and_change_no_bit(monkeypatch):
     sc, samp = _arm(2.5)
     idx = np.arange(5)
@@ -65,6 +66,7 @@ def test_ticks_reach_the_sink_and_change_no_bit(monkeypatch):
     assert ticks == []
 
 
+@pytest.mark.slow
 def test_gradient_through_a_ticking_rollout(monkeypatch):
     """Reverse mode through the ticks (tuning, sensitivity): the same gradient as without them."""
     from jaxsmc.sim.rollout import rollout

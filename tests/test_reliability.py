@@ -50,6 +50,7 @@ def _arm(**kw):
 
 
 # -- 1. gain overrides reach every path --------------------------------------------------------
+@pytest.mark.slow
 def test_gain_override_reaches_montecarlo_compare_sensitivity_worst_case_and_envelopes():
     from jaxsmc.reporting.report import envelopes
 
@@ -72,6 +73,7 @@ def test_gain_override_reaches_montecarlo_compare_sensitivity_worst_case_and_env
     assert not np.array_equal(e_a["p50"], e_b["p50"])
 
 
+@pytest.mark.slow
 def test_a_setting_the_dispersion_replaces_is_refused_not_ignored():
     """A 'set' entry (the disturbance amplitude) or the finish hook (sensor noise, the launch
     vehicle's fault schedule) replaces what the user set: refused, naming the setting."""
@@ -138,6 +140,7 @@ def test_cli_setting_the_dispersion_replaces_is_one_line():
     )
 
 
+@pytest.mark.slow
 def test_cli_gains_change_results_and_fingerprint(tmp_path):
     out = tmp_path / "mc"
     common = ["montecarlo", ARM, "--samples", "3", *SHORT, "--quiet", "--out", str(out)]
@@ -208,6 +211,7 @@ def test_all_diverged_study_keeps_its_summary_and_report(tmp_path):
 
 
 # -- 8, 9. folders: foreign, other study, one writer, unique temporary names --------------------
+@pytest.mark.slow
 def test_foreign_folder_and_other_controllers_refused(tmp_path):
     foreign = tmp_path / "mine"
     foreign.mkdir()
@@ -261,6 +265,7 @@ def test_concurrent_atomic_writes_do_not_collide(tmp_path):
 
 
 # -- 10. corrupted chunks, output paths, log interval -------------------------------------------
+@pytest.mark.slow
 def test_corrupted_chunk_on_resume_names_it(tmp_path):
     out = tmp_path / "mc"
     args = ["montecarlo", ARM, "--samples", "4", "--chunk-size", "2", *SHORT, "--quiet"]

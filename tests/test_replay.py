@@ -63,6 +63,7 @@ def _cli(*args):
     )
 
 
+@pytest.mark.slow
 def test_simulate_sample_on_the_command_line(tmp_path):
     _, mc = _mc()
     out = tmp_path / "s.json"
@@ -94,6 +95,7 @@ def _cli_same_as_study(stdout, record, mc, i):
     assert "the logged trajectory ran as a program of its own, its metrics within" in stdout
 
 
+@pytest.mark.slow
 def test_replay_of_a_chattering_law_is_the_study_bit_for_bit(tmp_path):
     """The arm's first-order SMC, whose sign law turned one-ulp differences of a separately
     compiled run into 2.5e-2 of ITAE: the study's metrics, bit for bit, in Python and on the
@@ -125,6 +127,7 @@ def test_replay_of_a_chattering_law_is_the_study_bit_for_bit(tmp_path):
     assert f"its metrics within {gap:.1e} (relative) of these" in r.stdout
 
 
+@pytest.mark.slow
 def test_replay_runs_the_metrics_the_study_ran(tmp_path):
     """A study of other metrics than the scenario's is replayed with them (the same program and
     the same keys); a loaded one, which keeps only their names, is refused, saying why."""

@@ -131,6 +131,7 @@ def test_guidance_period_is_in_seconds_at_any_control_period():
         rs._guidance_periods(None, 3e-4)
 
 
+@pytest.mark.slow
 def test_float32_closed_loop_follows_float64_thanks_to_compensated_summation():
     """At entry V ≈ 2.4e4 ft/s changes by ~3e-4 ft/s per 0.5 ms step, under half its float32 ulp
     (1e-3): plain x + Δx leaves V frozen, 4 ft/s off float64 after 10 s. With the plant's

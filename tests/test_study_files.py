@@ -91,6 +91,7 @@ def _one_line(r, rc, match):
 
 
 # -- item 7: the program is fingerprinted -------------------------------------------------------
+@pytest.mark.slow
 def test_resume_after_the_users_code_changed_is_refused(tmp_path):
     """A study of a user's module, the module edited (its disturbance ×10, its law's gain ×3,
     its sampler's range), one chunk missing: --resume refuses, naming the program and the edited
@@ -198,6 +199,7 @@ def _umask(mask):
     return lambda: os.umask(mask)
 
 
+@pytest.mark.slow
 def test_a_folder_missing_only_its_manifest_is_described_and_files_are_0644(tmp_path):
     """Every file of a study (atomically written ones included) gets the mode the umask gives
     (0644, 0640 under umask 027), not mkstemp's 0600; a study folder missing only its manifest
@@ -268,6 +270,7 @@ def _plan_bytes(stderr: str) -> float:
     return float(m[1]) * 1024 ** ("B", "kB", "MB", "GB").index(m[2])
 
 
+@pytest.mark.slow
 def test_the_disk_estimate_counts_every_file_the_study_writes(tmp_path):
     """The plan's "~X on disk" is at least what the study writes, figures and tables included
     (as the disk counts it, in whole blocks), and not wildly more."""
@@ -283,6 +286,7 @@ def test_the_disk_estimate_counts_every_file_the_study_writes(tmp_path):
     assert written <= estimate <= 10 * written, (written, estimate)
 
 
+@pytest.mark.slow
 def test_a_full_disk_leaves_every_file_whole_and_names_the_file(tmp_path):
     """A study whose files cannot grow past 40 kB (its figures can't): exit 1, one line naming
     the figure that could not be written, every file left whole (no truncated summary, table or
@@ -392,6 +396,7 @@ def _kept(cwd: Path, args) -> str:
     return f"jaxsmc: interrupted; {kept}; rerun the same command with --resume to continue"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("phase", list(PHASES))
 def test_ctrl_c_in_every_phase_exits_130_with_what_is_kept(tmp_path, phase):
     """Ctrl-C while a user's module imports (one that swallows it too), while the batch

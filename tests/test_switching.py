@@ -211,6 +211,7 @@ def test_gradient_wrt_eps_matches_central_differences(name, c, eps):
         assert grad == pytest.approx(fd, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_whole_paper_run_with_tanh_and_the_command_line():
     """The issue's example, the full 60 s run, and ``--set switching=...`` as typed."""
     import subprocess

@@ -41,6 +41,7 @@ FD_CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, ctrl, t_final, offset, eps, scaled, h", FD_CASES)
 def test_tuning_objective_gradient_matches_central_differences(
     name, ctrl, t_final, offset, eps, scaled, h
@@ -240,6 +241,7 @@ def _cli(*args):
     )
 
 
+@pytest.mark.slow
 def test_cli_tune_writes_gains_that_montecarlo_reads(tmp_path, capsys):
     out = tmp_path / "tune"
     short = ["--set", "t_final=0.05", "--set", "integrator=euler"]  # Euler: half the compile
