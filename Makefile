@@ -13,7 +13,6 @@ PYTEST  := -m pytest -n 2
 
 $(STAMP): $(LOCK) pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK)
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
@@ -22,7 +21,8 @@ $(STAMP): $(LOCK) pyproject.toml
 test: $(STAMP)
 	$(BIN)/python $(PYTEST) -m "not slow"
 
-# The long tier: notebooks executed, every study's smoke, bench, wheel, multi-process checks.
+# The long tier (`slow`): notebooks executed, every study's smoke, bench, the wheel, several devices
+# or processes, the heavier end-to-end command lines, long horizons, second cases of fast checks.
 test-long: $(STAMP)
 	$(BIN)/python $(PYTEST) -m slow
 

@@ -40,6 +40,7 @@ def test_sets_device_count_before_start_and_refuses_a_change_after():
     assert out[2].startswith("refused: use_cpu_cores(2): JAX already runs with 3 CPU device(s)")
 
 
+@pytest.mark.slow
 def test_default_respects_the_environment_then_the_cores():
     code = "import jax, jaxsmc as js; js.use_cpu_cores(); print(len(jax.devices('cpu')))"
     assert _run(code, JAX_NUM_CPU_DEVICES="3") == ["3"]

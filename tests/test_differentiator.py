@@ -99,7 +99,7 @@ def test_channels_batch_and_vmap():
         assert np.isfinite(float(gL))
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+@pytest.mark.parametrize("dtype", [jnp.float32, pytest.param(jnp.float64, marks=pytest.mark.slow)])
 def test_buffered_velocities_give_the_same_step(dtype):
     """``update(..., t=t)`` (the velocities computed into a buffer, a kernel boundary) is the
     same Euler step as the fused one: on 512 random states of each order, vmapped and jitted as

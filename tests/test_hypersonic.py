@@ -264,6 +264,7 @@ _RUN = jax.jit(rollout, static_argnames=("log_every", "metrics"))
 _METRICS = (IntegralErrors(), PeakError())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ctrl", CONTROLLERS)
 def test_every_adaptive_state_stays_bounded_over_30_s(ctrl):
     """Fig. 5-6: every adaptive state (as its signal) is finite, small and not growing over the

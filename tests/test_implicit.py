@@ -208,7 +208,12 @@ def _tv(u, t_final):
 
 
 @pytest.mark.parametrize(
-    "name,c,t_final", [(LV, "adaptive-sta", 22.0), (ARM, "sosmc", 10.0), (ARM, "asosmc", 10.0)]
+    "name,c,t_final",
+    [
+        pytest.param(LV, "adaptive-sta", 22.0, marks=pytest.mark.slow),
+        (ARM, "sosmc", 10.0),
+        (ARM, "asosmc", 10.0),
+    ],
 )
 def test_implicit_cuts_chattering_and_keeps_the_peak_error(name, c, t_final):
     runs = {

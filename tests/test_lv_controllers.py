@@ -125,6 +125,7 @@ def test_fuzzy_basis_is_normalised_and_safe_far_from_the_rules():
     assert np.all(np.isfinite(grad))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_gradients_are_finite_at_s_zero(name):
     """At t = 0 the vehicle sits on the reference (s = 0 exactly): |s|^½, sign, sat stay safe."""

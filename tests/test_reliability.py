@@ -110,6 +110,7 @@ def test_a_setting_the_dispersion_replaces_is_refused_not_ignored():
         assert float(draw(sc, held, seed_key(0), i).params.dist_amp[0]) == np.float32(0.5)
 
 
+@pytest.mark.slow
 def test_compare_refuses_scenarios_that_differ_beyond_controller_and_gains():
     sc = _arm()
     smc = sc.replace(controller="smc")
@@ -127,6 +128,7 @@ def test_compare_refuses_scenarios_that_differ_beyond_controller_and_gains():
     )
 
 
+@pytest.mark.slow
 def test_cli_setting_the_dispersion_replaces_is_one_line():
     _refused(
         "montecarlo",
@@ -198,6 +200,7 @@ def test_every_sample_identical_at_every_chunk_size():
 
 
 # -- 7. a study in which every sample diverges --------------------------------------------------
+@pytest.mark.slow
 def test_all_diverged_study_keeps_its_summary_and_report(tmp_path):
     out = tmp_path / "div"
     r = _ok(
@@ -295,12 +298,14 @@ def test_simulate_bad_outputs_refused_before_running(extra, match):
     _refused("simulate", ARM, *SHORT, *extra, match=match)
 
 
+@pytest.mark.slow
 def test_default_log_interval_fits_any_horizon():
     r = _ok("simulate", ARM, "--set", "t_final=0.105")
     assert "105 steps" in r.stdout
 
 
 # -- 11, 13. everything checked before the first rollout ----------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "extra, match",
     [
@@ -320,6 +325,7 @@ def test_montecarlo_arguments_checked_before_any_rollout(tmp_path, extra, match)
     _refused("montecarlo", ARM, "--samples", "2", *SHORT, *extra, match=match)
 
 
+@pytest.mark.slow
 def test_envelope_over_the_study_refused_before_any_rollout(tmp_path):
     out = str(tmp_path / "x")
     _refused(
@@ -359,6 +365,7 @@ def test_report_envelopes_show_only_samples_of_the_study(tmp_path, monkeypatch):
     assert report.envelope_lanes(0) == 0
 
 
+@pytest.mark.slow
 def test_huge_runs_refused_without_force(tmp_path):
     line = _refused(
         "montecarlo", "lv-multi-fault", "--samples", str(10**9), "--out", str(tmp_path / "x"),
@@ -378,6 +385,7 @@ def test_different_study_message_says_what_differs(tmp_path):
     assert "--resume" not in msg
 
 
+@pytest.mark.slow
 def test_resume_with_a_sampler_of_the_same_name_that_draws_otherwise_is_refused(tmp_path):
     """Two closures of one factory share a name but not a program: the study's fingerprint
     digests the lowered block program, which holds the closure's value."""
@@ -428,6 +436,7 @@ def test_cpu_devices_before_bench_sets_its_plan(monkeypatch):
         assert seen[-1] == want, argv
 
 
+@pytest.mark.slow
 def test_bench_bad_option_is_one_line():
     r = _run("bench", "--loops", "nope")
     assert r.returncode == 2 and "unknown loop" in r.stderr

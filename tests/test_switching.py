@@ -153,6 +153,7 @@ def test_control_changes_with_eps_and_tends_to_sign(name, c):
         )
 
 
+@pytest.mark.slow
 def test_tanh_rollout_runs_and_differs_from_sign():
     """``js.simulate`` of lv-multi-fault (adaptive-sta) with tanh switching, ε = 1e-3 rad/s,
     selected by name (the API and ``--set`` path), without forking the controller."""
@@ -190,7 +191,9 @@ def test_smc_bl_is_smc_with_a_boundary_layer():
 
 
 # --- (d) d/dε through a rollout ------------------------------------------------------------------
-@pytest.mark.parametrize("name,c,eps", [(LV, "sta", 5e-3), (ARM, "sosmc", 0.2)])
+@pytest.mark.parametrize(
+    "name,c,eps", [pytest.param(LV, "sta", 5e-3, marks=pytest.mark.slow), (ARM, "sosmc", 0.2)]
+)
 def test_gradient_wrt_eps_matches_central_differences(name, c, eps):
     """d ISE/dε over 0.05 s, float64, tanh switching, against a central difference (h = 1e-4 ε):
     agree to ~1e-7 relative (the launch vehicle starts off the surface, as in ``_off_surface``)."""

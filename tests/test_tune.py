@@ -120,6 +120,7 @@ def test_diverging_gains_are_penalised_not_rewarded_and_the_gradient_is_assemble
     assert float(J) == pytest.approx(float(J_ref), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_frozen_gains_stay_put_and_bounds_hold():
     sc = _toy()
     res = js.tune(sc, n_train=8, n_val=8, steps=3, sampler=toy.sampler, frozen=("c",),
@@ -142,6 +143,7 @@ def _nan_gradient(m):
     return iae + 0.0 * jnp.sqrt(iae - iae)
 
 
+@pytest.mark.slow
 def test_non_finite_gradients_are_skipped_and_reported():
     sc = _toy()
     res = js.tune(sc, n_train=8, n_val=8, steps=2, sampler=toy.sampler, baseline=None,
