@@ -37,3 +37,38 @@ def pytest_unconfigure(config):
     path = getattr(config, "_jaxsmc_xla_cache", None)
     if path:  # the controller (or a run without xdist), after the workers have ended
         shutil.rmtree(path, ignore_errors=True)
+
+
+#: Cases of a parametrized check whose first case stays in the fast tier (`make test`): the
+#: other cases run in the long tier (`make test-long`, CI), so every case still runs in CI.
+SECOND_CASES = {
+    "test_lv_controllers.py::test_paper_scenario_first_fault_is_absorbed": ("sta", "smc", "smc-bl"),
+    "test_flexarm_controllers.py::test_gradient_of_cost_wrt_gains_is_finite": (
+        "smc", "sosmc", "asmc", "mpc",
+    ),
+    "test_fastpaths.py::test_forcing_gives_the_dynamics_exactly_and_at_the_integrators_stage_times"
+    : ("hsv-case3", "rlv-case1"),
+    "test_implicit.py::test_implicit_cuts_chattering_and_keeps_the_peak_error": (
+        "flexarm-tracking-asosmc-10.0",
+    ),
+    "test_input_checks.py::test_cli_input_errors_are_one_line": (
+        "args2-needles2", "args3-needles3", "args4-needles4",
+    ),
+    "test_horizons.py::test_cli_refuses_a_horizon_past_the_guidance_table": (
+        "cmd1", "cmd2", "cmd3",
+    ),
+    "test_launch_vehicle.py::test_torque_free_rigid_body_conserves_energy_and_momentum": (
+        "inertia1",
+    ),
+    "test_lv_faults.py::test_each_fault_kind_reaches_the_plant": ("tv-bias", "float"),
+    "test_metrics.py::test_streaming_equals_pure": ("1-257-1-1", "2-150-3-2"),
+}  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        test, _, case = item.nodeid.partition("[")
+        if case.rstrip("]") in SECOND_CASES.get(test.split("tests/", 1)[-1], ()):
+            item.add_marker(pytest.mark.slow)

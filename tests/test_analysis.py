@@ -109,6 +109,7 @@ def test_sensitivity_keeps_samples_whose_gradient_overflowed_out_of_the_gradient
     assert res.rank_correlation[0] > 0.5
 
 
+@pytest.mark.slow
 def test_sensitivity_on_a_closed_loop():
     """Toy double integrator stepping to 0.5: a heavier mass slows the response (the switching gain
     is fixed), and d·sin(w t) with d > 0 initially pushes towards the target, so ISE rises with m

@@ -86,6 +86,7 @@ def test_gradient_through_a_ticking_rollout(monkeypatch):
     assert np.array_equal(g, grad())
 
 
+@pytest.mark.slow
 def test_one_sink_at_a_time_and_a_failing_sink_fails_nothing(monkeypatch):
     first, second = [], []
     with progress.reporting(first.append):

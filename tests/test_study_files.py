@@ -185,6 +185,7 @@ def test_a_plot_format_matplotlib_cannot_write_is_refused_before_the_run(tmp_pat
     assert r.stdout == "" and not (tmp_path / "arm.txt").exists()  # nothing ran
 
 
+@pytest.mark.slow
 def test_a_file_that_is_not_utf8_is_named(tmp_path):
     (tmp_path / "g.json").write_bytes(b'{"format": "jaxsmc-gains/1", "controller": "caf\xe9"}')
     (tmp_path / "d.toml").write_bytes(b'[entries."params.Ks1"]\nlow = 0.7  # caf\xe9\n')
