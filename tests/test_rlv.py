@@ -160,9 +160,9 @@ def test_float32_closed_loop_follows_float64_thanks_to_compensated_summation():
 
 
 def test_guidance_table_is_float64_whatever_ran_first():
-    """The cached guidance table is interpolated in float64 even when a float32 run builds it
-    first: a float64 run never carries float32-rounded references (nor depends on run order)."""
-    rs._table.cache_clear()
+    """The guidance table is cached per precision: a float64 run after a float32 one carries no
+    float32-rounded references, and a float32 run's table is the one it always had."""
+    rs._table_in.cache_clear()
     js.scenarios.get("rlv-case1")  # float32 first
     with jax.enable_x64(True):
         sc = js.scenarios.get("rlv-case1").astype(jnp.float64)

@@ -166,12 +166,15 @@ def success(metrics):
     return ok
 
 
-@functools.lru_cache(maxsize=4)
 def _table(step: float) -> tuple:
-    # Interpolated in float64 whatever the caller's precision: the table is cached, so a float32
-    # first call would otherwise hand float32-rounded values to every later float64 run (and
-    # make a float32 run's table depend on what the process ran before).
-    with jax.enable_x64(True):
+    # Cached per precision: a table a float32 run built holds float32-interpolated references,
+    # which a later float64 run must not inherit (nor a float32 run a float64 one's).
+    return _table_in(step, bool(jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=4)
+def _table_in(step: float, x64: bool) -> tuple:
+    with jax.enable_x64(x64):
         nom = rt.load()
         t_end = float(nom.t_final)
         t = np.arange(0.0, t_end + 1e-9, step)
