@@ -6,8 +6,9 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 LOCK    := requirements/dev.txt
 UV      := uv==0.13.15
-# Two workers: the suite is compile-bound, one core each.
-PYTEST  := -m pytest -n 2
+# Two workers: the suite is compile-bound, one core each; loadgroup keeps a group's module
+# fixture (the wheel's venv) on one worker.
+PYTEST  := -m pytest -n 2 --dist loadgroup
 
 .PHONY: test test-long test-all test-latest lock digests demo lint clean notebooks api
 

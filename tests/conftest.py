@@ -65,6 +65,11 @@ SECOND_CASES = {
 }  # fmt: skip
 
 
+#: The longest modules, started first so that the two workers end together (a long test handed
+#: out last runs alone). Order only: every test is independent of the others.
+LONGEST_FIRST = ("test_notebooks_and_studies.py", "test_bench.py", "test_wheel.py")
+
+
 def pytest_collection_modifyitems(config, items):
     import pytest
 
@@ -72,3 +77,5 @@ def pytest_collection_modifyitems(config, items):
         test, _, case = item.nodeid.partition("[")
         if case.rstrip("]") in SECOND_CASES.get(test.split("tests/", 1)[-1], ()):
             item.add_marker(pytest.mark.slow)
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
