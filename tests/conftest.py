@@ -49,7 +49,7 @@ SECOND_CASES = {
     "test_fastpaths.py::test_forcing_gives_the_dynamics_exactly_and_at_the_integrators_stage_times"
     : ("hsv-case3", "rlv-case1"),
     "test_implicit.py::test_implicit_cuts_chattering_and_keeps_the_peak_error": (
-        "flexarm-tracking-asosmc-10.0",
+        "flexarm-tracking-sosmc-10.0", "flexarm-tracking-asosmc-10.0",
     ),
     "test_input_checks.py::test_cli_input_errors_are_one_line": (
         "args2-needles2", "args3-needles3", "args4-needles4",
@@ -67,7 +67,10 @@ SECOND_CASES = {
 
 #: The longest modules, started first so that the two workers end together (a long test handed
 #: out last runs alone). Order only: every test is independent of the others.
-LONGEST_FIRST = ("test_notebooks_and_studies.py", "test_bench.py", "test_wheel.py")
+LONGEST_FIRST = (
+    "test_notebooks_and_studies.py", "test_bench.py", "test_wheel.py", "test_tune.py",
+    "test_reliability.py", "test_gradients.py",
+)  # fmt: skip
 
 
 def pytest_collection_modifyitems(config, items):

@@ -168,6 +168,7 @@ def test_stuck_engine_holds_its_last_deflection_and_limits_clip():
         np.testing.assert_allclose(jnp.abs(s.deflection).max(), float(lim.max_deflection))
 
 
+@pytest.mark.slow
 def test_thousands_of_schedules_vmap_in_one_program():
     sc = lvs.multi_fault()
     keys = jax.random.split(jax.random.PRNGKey(0), 2048)

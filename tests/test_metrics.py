@@ -122,6 +122,7 @@ def test_streaming_equals_pure(x64, seed, n, n_e, n_u):
     band=st.floats(0.0, 1.0),
     cutoff_frac=st.floats(0.01, 0.9),
 )
+@pytest.mark.slow
 def test_streaming_equals_pure_property(seed, n, n_e, dt, n_lags, delay, band, cutoff_frac):
     metrics = (
         M.IntegralErrors(),

@@ -315,6 +315,7 @@ def _speed_cli(folder, *args, **kw):
     return subprocess.run(cmd, capture_output=True, text=True, cwd=folder, timeout=600, **kw)
 
 
+@pytest.mark.slow
 def test_cli_a_tuning_that_diverges_more_is_a_regression_with_failures_in_the_headline(tmp_path):
     """The step the tuner selects keeps every training sample healthy but diverges on 11 of 64
     validation samples against the start's 4. Priced against each candidate's own worst healthy
