@@ -74,10 +74,16 @@ def _env(**extra):
     return {**os.environ, "PYTHONPATH": path, "PYTHONDONTWRITEBYTECODE": "1", **extra}
 
 
-def _jaxsmc(*args, cwd=None, env=None, **kw):
-    """``jaxsmc ARGS`` as a user types it (the installed entry point's ``main``)."""
+def _jaxsmc(*args, cwd=None, env=None, file_size=None, **kw):
+    """``jaxsmc ARGS`` as a user types it (the installed entry point's ``main``); ``file_size``:
+    the child's files cannot grow past it (RLIMIT_FSIZE, set by the child itself, as a preexec_fn
+    would fork this multithreaded JAX process; Python ignores SIGXFSZ, so a write past it fails
+    with EFBIG, as a full disk fails one with ENOSPC)."""
+    code = "import sys; from jaxsmc.cli import main; sys.exit(main())"
+    if file_size is not None:
+        code = f"import resource as r; r.setrlimit(r.RLIMIT_FSIZE, ({file_size},) * 2); {code}"
     return subprocess.run(
-        [sys.executable, "-c", "import sys; from jaxsmc.cli import main; sys.exit(main())", *args],
+        [sys.executable, "-c", code, *args],
         capture_output=True, text=True, timeout=600, cwd=cwd, env=env or _env(), **kw,
     )  # fmt: skip
 
@@ -196,10 +202,6 @@ def test_a_file_that_is_not_utf8_is_named(tmp_path):
     _one_line(r, 2, "dispersion file d.toml is not UTF-8 text (byte 0xe9")
 
 
-def _umask(mask):
-    return lambda: os.umask(mask)
-
-
 @pytest.mark.slow
 def test_a_folder_missing_only_its_manifest_is_described_and_files_are_0644(tmp_path):
     """Every file of a study (atomically written ones included) gets the mode the umask gives
@@ -210,10 +212,10 @@ def test_a_folder_missing_only_its_manifest_is_described_and_files_are_0644(tmp_
     for mask, mode in ((0o022, 0o644), (0o027, 0o640)):
         out = tmp_path / f"{mask:o}"
         out.mkdir()
-        r = _jaxsmc(*cmd, cwd=out, preexec_fn=_umask(mask))
+        r = _jaxsmc(*cmd, cwd=out, umask=mask)
         assert r.returncode == 0, r.stderr[-3000:]
         r = _jaxsmc("simulate", "flexarm-regulation", "--set", "t_final=0.1", "--json", "a.json",
-                    "--plot", "a.png", cwd=out, preexec_fn=_umask(mask))  # fmt: skip
+                    "--plot", "a.png", cwd=out, umask=mask)  # fmt: skip
         assert r.returncode == 0, r.stderr[-3000:]
         files = [p for p in out.rglob("*") if p.is_file() and p.name != ".lock"]
         assert len(files) > 10
@@ -231,14 +233,6 @@ def test_a_folder_missing_only_its_manifest_is_described_and_files_are_0644(tmp_
 
 
 # -- item 14: a full disk ---------------------------------------------------------------------
-def _limit_file_size(limit):
-    """A child whose files cannot grow past ``limit`` bytes (RLIMIT_FSIZE; Python ignores
-    SIGXFSZ, so a write past it fails with EFBIG, as a full disk fails a write with ENOSPC)."""
-    import resource
-
-    return lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-
-
 def _whole(folder: Path) -> list[str]:
     """Every file under ``folder`` read back whole (JSON parses, .npz loads, a PNG ends in its
     IEND chunk, a CSV's rows have the header's columns); no temporary left. The files' names."""
@@ -295,7 +289,7 @@ def test_a_full_disk_leaves_every_file_whole_and_names_the_file(tmp_path):
     ``simulate --json/--plot`` the same: no truncated JSON or PNG, an older file kept whole."""
     cmd = ["montecarlo", "flexarm-regulation", "--samples", "8", "--chunk-size", "4", "--set",
            "t_final=0.1", "--envelope", "2", "--quiet", "--out", "mc"]  # fmt: skip
-    r = _jaxsmc(*cmd, cwd=tmp_path, preexec_fn=_limit_file_size(40_000))
+    r = _jaxsmc(*cmd, cwd=tmp_path, file_size=40_000)
     line = _one_line(r, 1, "cannot write mc/")
     assert line.endswith(".png: File too large"), line
     names = _whole(tmp_path / "mc")
@@ -308,7 +302,7 @@ def test_a_full_disk_leaves_every_file_whole_and_names_the_file(tmp_path):
     sim = ["simulate", "flexarm-regulation", "--set", "t_final=0.5", "--log-every", "1"]
     (tmp_path / "old.json").write_text('{"old": 1}')
     for flag, path in (("--json", "old.json"), ("--plot", "a.png")):
-        r = _jaxsmc(*sim, flag, path, cwd=tmp_path, preexec_fn=_limit_file_size(20_000))
+        r = _jaxsmc(*sim, flag, path, cwd=tmp_path, file_size=20_000)
         assert _one_line(r, 1, f"cannot write {path}").endswith(": File too large")
     assert json.loads((tmp_path / "old.json").read_text()) == {"old": 1}
     assert not (tmp_path / "a.png").exists()
