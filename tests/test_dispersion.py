@@ -89,5 +89,8 @@ def test_robustness_doc_lists_every_preset_entry():
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "robustness.md").read_text()
     for name in js.scenarios.names():
-        for path in js.scenarios.sampler(name).names:
+        preset = js.scenarios.sampler(name)
+        if not isinstance(preset, Dispersion):  # a plain sampler another test registered
+            continue
+        for path in preset.names:
             assert f"| {path}" in doc, f"{path} of {name} missing from docs/robustness.md"
