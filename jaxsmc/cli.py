@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import hashlib
 import json
 import math
@@ -1275,6 +1276,15 @@ def _watch_interrupts(args) -> None:
         _exit(130, args)
 
     threading.Thread(target=watch, args=(r, w), name="jaxsmc-interrupt", daemon=True).start()
+    sys.unraisablehook = functools.partial(_unraisable, sys.unraisablehook)
+
+
+def _unraisable(shown, unraisable) -> None:
+    """A Ctrl-C that lands in a finalizer or a garbage-collector callback (XLA has one) cannot
+    be raised there: Python would print its traceback and carry on; the watcher ends the command
+    instead, so it is not printed."""
+    if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+        shown(unraisable)
 
 
 def _exit(rc: int, args) -> None:

@@ -350,6 +350,10 @@ SLOW_MODULES = {
     "slow": "import pathlib, time\npathlib.Path('ready').touch()\ntime.sleep(60)\n",
     "stubborn": "import pathlib, time\npathlib.Path('ready').touch()\nfor _ in range(600):\n"
     "    try:\n        time.sleep(0.1)\n    except KeyboardInterrupt:\n        pass\n",
+    # a garbage-collector callback that takes its time, as XLA's does: a Ctrl-C raised in it
+    # is swallowed by Python, with a traceback printed
+    "collecting": "import gc, pathlib, time\ngc.callbacks.append(lambda *a: time.sleep(0.05))\n"
+    "pathlib.Path('ready').touch()\nfor _ in range(1200):\n    gc.collect()\n",
 }
 
 MC = ["montecarlo", "flexarm-regulation", "--set", "t_final=1", "--envelope", "4"]
@@ -359,6 +363,8 @@ PHASES = {
                   lambda err, cwd: (cwd / "ready").exists(), 0.5),
     "importing, Ctrl-C swallowed": (["--import", "stubborn", *MC, "--samples", "8"],
                                     lambda err, cwd: (cwd / "ready").exists(), 0.5),
+    "importing, Ctrl-C swallowed by a gc callback": (["--import", "collecting", *MC, "--samples",
+                                                      "8"], lambda err, cwd: (cwd / "ready").exists(), 0.5),
     "compiling": ([*MC, "--samples", "16", "--chunk-size", "1", "--out", "mc"],
                   lambda err, cwd: "plan:" in err, 0.5),
     "compiling, no --out": ([*MC[:-2], "--samples", "16", "--chunk-size", "1"],
