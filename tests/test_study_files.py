@@ -363,8 +363,9 @@ PHASES = {
                   lambda err, cwd: (cwd / "ready").exists(), 0.5),
     "importing, Ctrl-C swallowed": (["--import", "stubborn", *MC, "--samples", "8"],
                                     lambda err, cwd: (cwd / "ready").exists(), 0.5),
-    "importing, Ctrl-C swallowed by a gc callback": (["--import", "collecting", *MC, "--samples",
-                                                      "8"], lambda err, cwd: (cwd / "ready").exists(), 0.5),
+    "importing, Ctrl-C swallowed by a gc callback": (
+        ["--import", "collecting", *MC, "--samples", "8"],
+        lambda err, cwd: (cwd / "ready").exists(), 0.5),
     "compiling": ([*MC, "--samples", "16", "--chunk-size", "1", "--out", "mc"],
                   lambda err, cwd: "plan:" in err, 0.5),
     "compiling, no --out": ([*MC[:-2], "--samples", "16", "--chunk-size", "1"],
