@@ -21,6 +21,7 @@ FILE = Path(__file__).parent / "data" / "digests.json"
 #: what the digests depend on: another value of any of them, another digest
 KEYS = ("jax", "jaxlib", "numpy", "machine")
 LV, ARM = "lv-multi-fault", "flexarm-tracking"
+LV_RATES = (1e-3, -2e-3, 1.5e-3)  # rad/s added to the launch vehicle's x0 body rates
 
 
 def digest(tr) -> str:
@@ -48,7 +49,7 @@ def scenario(key: str):
         return js.scenarios.get(name, controller=law, t_final=float(t))
     sc = js.scenarios.get(name, controller=law, t_final=0.4)
     if name == LV:
-        sc = sc.replace(x0=jnp.asarray(sc.x0).at[3:6].add(jnp.asarray((1e-3, -2e-3, 1.5e-3))))
+        sc = sc.replace(x0=jnp.asarray(sc.x0).at[3:6].add(jnp.asarray(LV_RATES)))
     return sc
 
 
@@ -62,6 +63,41 @@ RUNS = (
     f"{ARM}/sosmc@10",
     f"{ARM}/asosmc@10",
 )
+
+
+#: every registered scenario × each of its controllers, short runs (``every(..)``)
+STEPS = 40
+
+
+def every(x64: bool) -> dict[str, str]:
+    """The digests of every registered scenario with each of its controllers (``STEPS`` control
+    periods from the registered start, every step logged) and of a 4-sample Monte Carlo of each
+    scenario's default (its dispersion drawn), in float32 or float64: the architecture's
+    bit-identity check (tests/test_architecture.py)."""
+    import jax
+
+    import jaxsmc as js
+
+    out = {}
+    tag = "float64" if x64 else "float32"
+    with jax.enable_x64(x64):
+        for name in js.scenarios.names():
+            base = js.scenarios.get(name)
+            t = min(base.t_final, STEPS * (base.control_dt or base.dt))
+            for law, _ in base.controllers:
+                sc = js.scenarios.get(name, controller=law, t_final=t)
+                if name.startswith("lv-"):  # off its trim, as ``scenario`` does
+                    sc = sc.replace(x0=jnp.asarray(sc.x0).at[3:6].add(jnp.asarray(LV_RATES)))
+                out[f"{tag}/{name}/{law}"] = digest(js.simulate(sc, log_every=1))
+            mc = js.monte_carlo(js.scenarios.get(name, t_final=t), n=4, seed=3, progress=False)
+            h = hashlib.sha256()
+            for k in sorted(mc.metrics):
+                h.update(np.ascontiguousarray(mc.metrics[k]).tobytes())
+            for k in sorted(mc.inputs):
+                h.update(np.ascontiguousarray(mc.inputs[k]).tobytes())
+            h.update(np.ascontiguousarray(mc.fail_step).tobytes())
+            out[f"{tag}/{name}/montecarlo"] = h.hexdigest()[:20]
+    return out
 
 
 def installed() -> dict:

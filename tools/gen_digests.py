@@ -8,7 +8,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from digests import FILE, RUNS, digest, installed, scenario  # noqa: E402
+from digests import FILE, RUNS, digest, every, installed, scenario  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 
@@ -18,6 +18,10 @@ def main() -> None:
     for key in RUNS:
         out[key] = digest(js.simulate(scenario(key), log_every=1))
         print(f"{key}: {out[key]}", flush=True)
+    for x64 in (False, True):
+        every_ = every(x64)
+        print(f"{len(every_)} scenario digests ({'float64' if x64 else 'float32'})", flush=True)
+        out |= every_
     doc = {"versions": installed(), "digests": out}
     tmp = FILE.with_suffix(".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")

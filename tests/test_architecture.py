@@ -1,0 +1,99 @@
+"""The house (docs/architecture.md): imports run one way, never in a circle, and every scenario's
+results are bit for bit what they were before the rooms moved."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import digests
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "jaxsmc"
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports (at the top or inside a function)."""
+    modules = {_module(p): p for p in PACKAGE.rglob("*.py")}
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        out = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: from the package, up level - 1
+                    base = ".".join(
+                        [*package.split(".")[: len(package.split(".")) - node.level + 1], base]
+                    ).strip(".")
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base
+                           for a in node.names]  # fmt: skip
+            else:
+                continue
+            out |= {t for t in targets if t in modules and t != name}
+        graph[name] = out
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circle_inside_the_package():
+    assert _circles(_imports()) == []
+
+
+def test_the_circle_check_finds_a_circle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _circles(graph) == [["a", "b", "c"]]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
+def test_every_scenario_and_controller_bit_identical(x64):
+    """Each registered scenario with each of its controllers (a short run, every step logged)
+    and a 4-sample Monte Carlo of each scenario (its dispersion drawn): the digests recorded
+    before the systems moved into their folders (tests/data/digests.json, ``make digests``)."""
+    why = digests.mismatch()
+    if why:
+        pytest.skip(why)
+    recorded = digests.recorded()["digests"]
+    tag = "float64" if x64 else "float32"
+    want = {k: v for k, v in recorded.items() if k.startswith(f"{tag}/")}
+    got = digests.every(x64)
+    assert len(want) >= 38 and sorted(got) == sorted(want)
+    assert {k: v for k, v in got.items() if v != want[k]} == {}
