@@ -689,7 +689,8 @@ def _pair(text: str, what: str) -> tuple[float, float]:
 
 def cmd_tune(args) -> int:
     import jaxsmc as js
-    from jaxsmc.analysis.tune import TuneInterrupted, tune_objective
+    from jaxsmc.analysis.objectives import tune_objective
+    from jaxsmc.analysis.tune import TuneInterrupted
     from jaxsmc.sim.keys import check_seed
 
     # -- every argument is checked (by tune, before its first rollout) -------------------------

@@ -23,7 +23,7 @@ from _common import command, md_table, parse_args, write_json  # noqa: E402
 from tune_lv import common_results, figures, gains_and_figures, validation_rows  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
-from jaxsmc.analysis.tune import _bootstrap, _validate  # noqa: E402
+from jaxsmc.analysis.tune_result import validate  # noqa: E402
 from jaxsmc.metrics import Chattering, IntegralErrors, PeakError  # noqa: E402
 
 METRICS = (IntegralErrors(), PeakError(), Chattering())
@@ -76,20 +76,21 @@ def main():
     # The MPC on the same validation samples, scored with the same objective (same scales).
     from jaxsmc.sim.keys import seed_key
 
-    mpc = _validate(sc.replace(controller="mpc"), js.scenarios.sampler(name), seed_key(args.seed),
-                    args.val_samples, res.objective, res.scales, METRICS, None)  # fmt: skip
-    mpc["ci95"] = _bootstrap(res.objective, mpc["values"], seed=args.seed)
+    mpc = validate(sc.replace(controller="mpc"), sampler=js.scenarios.sampler(name),
+                   key=seed_key(args.seed), n_val=args.val_samples, obj=res.objective,
+                   scales=res.scales, metrics=METRICS)  # fmt: skip
+    mpc["ci95"] = res.objective.bootstrap(mpc["values"], seed=args.seed)
     tu = res.validation["tuned"]
     vs_mpc = {
         "objective_difference": tu["objective"] - mpc["objective"],
-        "objective_difference_ci95": _bootstrap(
-            res.objective, mpc["values"], tu["values"], seed=args.seed
+        "objective_difference_ci95": res.objective.bootstrap(
+            mpc["values"], tu["values"], seed=args.seed
         ),  # fmt: skip
         "mean_iae_tuned": tu["iae_mean"],
         "mean_iae_mpc": mpc["iae_mean"],
         "mean_iae_paper": res.validation["paper"]["iae_mean"],
-        "paper_minus_mpc_ci95": _bootstrap(
-            res.objective, mpc["values"], res.validation["paper"]["values"], seed=args.seed
+        "paper_minus_mpc_ci95": res.objective.bootstrap(
+            mpc["values"], res.validation["paper"]["values"], seed=args.seed
         ),  # fmt: skip
     }
     wall = time.perf_counter() - t0

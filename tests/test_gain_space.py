@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.analysis import tune as T
+from jaxsmc.analysis.gain_space import REASONS, gain_space
 from jaxsmc.analysis.gains_io import load_gains, save_gains
+from jaxsmc.analysis.surrogate import training_law
 from jaxsmc.pytree import structure
 
 # A user's plant: ẍ = u + d sin(3t), an LQR-like state feedback u = K·(e, ė) (negative entries)
@@ -124,8 +125,8 @@ def test_cli_tune_signed_gains_held_fields_and_the_law_trained(user):
     assert line in r.stdout and line in r.stderr
     assert "u_max (structure, declared by its gains class)" in r.stdout
     assert "switching (the law's switching, not a gain)" in r.stdout
-    assert res["held"] == {T.REASONS["zero"]: ["ff"], T.REASONS["structure"]: ["u_max"],
-                           T.REASONS["switching"]: ["switching"]}  # fmt: skip
+    assert res["held"] == {REASONS["zero"]: ["ff"], REASONS["structure"]: ["u_max"],
+                           REASONS["switching"]: ["switching"]}  # fmt: skip
     assert res["gains_final"]["u_max"] == 5.0
     assert res["history"]["eps"] == [0.05] * 3 and res["surrogate"] is None
     law = res["training_law"]
@@ -148,22 +149,22 @@ def test_the_training_law_is_the_deployed_one_unless_the_law_is_sign():
     for kind, surrogate, same in (("sat", None, True), ("tanh", None, True),
                                   ("sign", "tanh", False)):  # fmt: skip
         g = js.controllers.switching.with_switching(sc.gains, kind=kind)
-        law = T._training_law(g, surrogate, [0.2, 0.002])
+        law = training_law(g, surrogate, [0.2, 0.002])
         assert law["as_deployed"] is same, (kind, law)
-    assert T._training_law(g, "tanh", [0.2, 0.002])["trained"] == (
+    assert training_law(g, "tanh", [0.2, 0.002])["trained"] == (
         "tanh(s/ε), ε 0.2 → 0.002 (annealed)"
     )
     # a (0.2, 0.2) schedule of tanh on a tanh law of width 0.2 is that law: said so
     g = js.controllers.switching.with_switching(sc.gains, kind="tanh")
-    assert T._training_law(g, "tanh", [0.2, 0.2])["as_deployed"]
+    assert training_law(g, "tanh", [0.2, 0.2])["as_deployed"]
 
 
 def test_a_bound_tunes_a_zero_entry_linearly():
     mpc = js.scenarios.get("flexarm-tracking", controller="mpc").gains
-    space = T.gain_space(mpc.replace(q=jnp.asarray([1.0, 0.0, 1.0, 1.0])))
+    space = gain_space(mpc.replace(q=jnp.asarray([1.0, 0.0, 1.0, 1.0])))
     assert "q[1]" not in space.names and dict(zip(space.frozen, space.reasons))["q[1]"] == "zero"
     assert "q[1] (0: no sign nor magnitude to scale" in space.describe()
-    space = T.gain_space(mpc.replace(q=jnp.asarray([1.0, 0.0, 1.0, 1.0])),
+    space = gain_space(mpc.replace(q=jnp.asarray([1.0, 0.0, 1.0, 1.0])),
                          bounds={"q[1]": (-1.0, 1.0)})  # fmt: skip
     assert "q[1]" in space.names and space.frozen == ("ts", "np_", "nc", "preview")
 
@@ -171,7 +172,7 @@ def test_a_bound_tunes_a_zero_entry_linearly():
 def test_gain_space_holds_the_sign_and_refuses_what_cannot_be_tuned():
     g = js.scenarios.get("lv-multi-fault", controller="sta").gains
     g = g.replace(lam=jnp.asarray([-80.0, 0.0, 90.0], jnp.float32))
-    space = T.gain_space(g, frozen=("alpha[1]",))
+    space = gain_space(g, frozen=("alpha[1]",))
     assert space.names == ("c[0]", "c[1]", "c[2]", "lam[0]", "lam[2]", "alpha[0]", "alpha[2]")
     assert dict(zip(space.frozen, space.reasons)) == {
         "lam[1]": "zero", "alpha[1]": "frozen", "switching": "switching"
@@ -225,14 +226,14 @@ def test_structure_is_declared_on_every_gains_class_and_never_tuned():
     for cls, g in classes.items():
         assert set(structure(g)) == STRUCTURE.get(cls, set()), cls
         try:
-            space = T.gain_space(g)
+            space = gain_space(g)
         except ValueError as err:  # a cascade's own gains are its loops
             assert "no numeric gains" in str(err), (cls, err)
             continue
         assert not set(space.fields) & set(structure(g)), cls
         assert set(structure(g)) <= set(space.frozen), cls
     with pytest.raises(ValueError, match="widths_eta, which FANNCGains declares structure"):
-        T.gain_space(classes["FANNCGains"], bounds={"widths_eta": (0.1, 100.0)})
+        gain_space(classes["FANNCGains"], bounds={"widths_eta": (0.1, 100.0)})
 
 
 @pytest.mark.slow

@@ -19,8 +19,10 @@ import toy
 
 import jaxsmc as js
 from jaxsmc.analysis import tune as T
+from jaxsmc.analysis.gain_space import gain_space
 from jaxsmc.analysis.gains_io import load_gains, save_gains
-from jaxsmc.analysis.objectives import Objective
+from jaxsmc.analysis.objectives import Objective, tune_objective
+from jaxsmc.analysis.tune_result import validate
 
 FD_CASES = [
     # scenario, controller, horizon (s), initial-state offset, switching width, base-gain changes,
@@ -55,7 +57,7 @@ def test_tuning_objective_gradient_matches_central_differences(
             x0[i] += dx
         changes = {k: getattr(sc.gains, k) * v for k, v in scaled.items()}
         sc = sc.replace(x0=jnp.asarray(x0), gains=sc.gains.replace(**changes))
-        space = T.gain_space(sc.gains)
+        space = gain_space(sc.gains)
         loss, theta0 = T.tuning_loss(
             sc, js.scenarios.sampler(name), 0, np.arange(4), "cvar50:iae", space, eps=eps
         )
@@ -88,19 +90,21 @@ def test_diverging_gains_are_penalised_not_rewarded_and_the_gradient_is_assemble
     raw = bad.metrics["iae"].reshape(8, -1).sum(axis=1)  # the steps before each failure
     assert raw.max() < paper.total("iae").min()  # unpenalised, divergence would pay
     assert np.isnan(bad.total("iae")).all()  # which total() never offers as a value
-    obj = T.tune_objective("cvar95:iae")
-    space = T.gain_space(sc.gains)
+    obj = tune_objective("cvar95:iae")
+    space = gain_space(sc.gains)
     loss, theta0 = T.tuning_loss(sc, toy.sampler, 0, np.arange(8), obj, space)
     loss = jax.jit(loss)
     theta_bad = theta0.at[space.names.index("c")].set(np.log(600 / 2.0))
     assert float(loss(theta_bad)) == pytest.approx(1e6)  # the floor: no healthy sample
     assert float(loss(theta_bad)) > 1e4 * float(loss(theta0))
-    val = T._validate(bad_sc, toy.sampler, js.sim.keys.seed_key(0), 8, obj, [1.0], None, None)
+    val = validate(
+        bad_sc, sampler=toy.sampler, key=js.sim.keys.seed_key(0), n_val=8, obj=obj, scales=[1.0]
+    )
     assert val["failed"] == 8 and val["objective"] == pytest.approx(1e6)  # validation counts them
     # Some samples diverging (a ≈ 400 on one in four): each counts as 10 × the worst healthy one,
     # carries no gradient of its own, and the step's gradient (per-sample gradients weighted by
     # dJ/dv_i) is jax.grad of the objective.
-    obj = T.tune_objective("mean:iae")
+    obj = tune_objective("mean:iae")
     idx = np.arange(12)
     loss_u, _ = T.tuning_loss(sc, toy.unstable_sampler, 0, idx, obj, space)
     mc = js.monte_carlo(sc, n=12, sampler=toy.unstable_sampler, progress=False)
@@ -157,11 +161,11 @@ def test_non_finite_gradients_are_skipped_and_reported():
 
 
 def test_objective_specs_and_gain_space_refusals():
-    o = T.tune_objective("cvar90:iae+0.5*tv_rate")
+    o = tune_objective("cvar90:iae+0.5*tv_rate")
     assert (o.risk, o.level, o.names) == ("cvar", 0.9, ("iae", "tv_rate"))
-    assert T.tune_objective("mean:peak[1]").spec == "mean:peak[1]"
+    assert tune_objective("mean:peak[1]").spec == "mean:peak[1]"
     # a weight in exponent form keeps its sign's + (a term ending in e does not)
-    o = T.tune_objective("mean:iae+1e+3*tv_rate+itae")
+    o = tune_objective("mean:iae+1e+3*tv_rate+itae")
     assert [(t.key, w) for t, w in o.terms] == [("iae", 1.0), ("tv_rate", 1000.0), ("itae", 1.0)]
     for bad, match in (
         ("cvar95:", "cannot read"),
@@ -169,21 +173,21 @@ def test_objective_specs_and_gain_space_refusals():
         ("iae+-1*tv_rate", "must be > 0"),
     ):
         with pytest.raises(ValueError, match=match):
-            T.tune_objective(bad)
+            tune_objective(bad)
     # an integer gain cannot move under a gradient: refused unless frozen (it had been listed
     # as tuned and come back unchanged)
     toy_gains = _toy().gains.replace(c=2)
     with pytest.raises(ValueError, match=r"ToyGains.c is an integer \(2\)"):
-        T.gain_space(toy_gains)
-    assert T.gain_space(toy_gains, frozen=("c",)).fields == ("k",)
+        gain_space(toy_gains)
+    assert gain_space(toy_gains, frozen=("c",)).fields == ("k",)
     g = js.scenarios.get("lv-multi-fault").gains
-    assert "centres" not in T.gain_space(g).fields  # the fuzzy rules are structure
+    assert "centres" not in gain_space(g).fields  # the fuzzy rules are structure
     with pytest.raises(ValueError, match="did you mean 'lam'"):
-        T.gain_space(g, frozen=("lamb",))
+        gain_space(g, frozen=("lamb",))
     with pytest.raises(ValueError, match="strictly inside"):
-        T.gain_space(g, bounds={"lam": (1, 50)})
+        gain_space(g, bounds={"lam": (1, 50)})
     with pytest.raises(ValueError, match="nothing to tune"):
-        T.gain_space(toy.ToyGains(), frozen=("c", "k"))
+        gain_space(toy.ToyGains(), frozen=("c", "k"))
     with pytest.raises(ValueError, match="unknown metric 'nosuch'"):
         js.tune(_toy(), n_train=4, n_val=4, steps=1, sampler=toy.sampler, objective="mean:nosuch")
 
@@ -350,7 +354,7 @@ def test_selection_never_trades_healthy_samples_for_failures_unless_asked():
     pay on the objective: the objective alone picks an iterate (and a baseline) with more
     training failures; the default rule picks the fewest, then the lowest objective."""
     sc = toy.scenario(t_final=1.0)
-    obj = T.tune_objective("mean:iae", failure=0.5)
+    obj = tune_objective("mean:iae", failure=0.5)
     kw = dict(n_train=8, n_val=8, steps=6, sampler=toy.speed_limit_sampler, objective=obj,
               learning_rate=0.5, eval_every=1, val_history=0)  # fmt: skip
     safe = js.tune(sc, **kw)
@@ -474,7 +478,7 @@ def test_nested_gains_say_what_they_are():
     refusal names them, their fields and what can be done."""
     g = js.scenarios.get("rlv-case1").gains
     with pytest.raises(ValueError) as err:
-        T.gain_space(g)
+        gain_space(g)
     msg = str(err.value)
     assert "nested in outer (GuidanceGains: k_scale" in msg and "inner (AttitudeGains: c" in msg
     assert "--set gains.outer.k_scale=V" in msg

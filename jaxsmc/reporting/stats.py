@@ -13,7 +13,9 @@ __all__ = [
     "clopper_pearson_interval",
     "describe",
     "bootstrap_percentile",
+    "bootstrap_risk",
     "cvar",
+    "cvar_count",
     "paired_difference",
     "paired_proportion_difference",
     "samples_for_proportion",
@@ -188,8 +190,12 @@ def cvar(values, level: float = 0.95) -> float:
     v = np.sort(np.asarray(values, dtype=np.float64).ravel())
     if v.size == 0:
         return float("nan")
-    k = max(1, int(math.ceil(round((1.0 - level) * v.size, 9))))
-    return float(v[-k:].mean())
+    return float(v[-cvar_count(v.size, level) :].mean())
+
+
+def cvar_count(n: int, level: float = 0.95) -> int:
+    """How many of n values the CVaR at ``level`` averages: the worst ⌈(1 − level) n⌉, ≥ 1."""
+    return max(1, int(math.ceil(round((1.0 - level) * n, 9))))
 
 
 def bootstrap_percentile(
@@ -207,6 +213,31 @@ def bootstrap_percentile(
         float(np.percentile(boots, a)),
         float(np.percentile(boots, 100 - a)),
     )
+
+
+def bootstrap_risk(
+    a,
+    b=None,
+    *,
+    cvar_level: float | None = None,
+    n_boot: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> list[float]:
+    """[low, high]: the percentile-bootstrap interval of the risk of ``a`` — its mean, or with
+    ``cvar_level`` its CVaR at that level (as ``cvar``) —, or given ``b`` (paired with ``a``: the
+    same resamples) of risk(b) − risk(a)."""
+    a = np.asarray(a, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, a.size, (n_boot, a.size))
+    k = None if cvar_level is None else cvar_count(a.size, cvar_level)
+
+    def risk(v):
+        return v[idx].mean(axis=1) if k is None else np.sort(v[idx], axis=1)[:, -k:].mean(axis=1)
+
+    boots = risk(a) if b is None else risk(np.asarray(b, dtype=np.float64)) - risk(a)
+    q = 100 * (1 - level) / 2
+    return [float(np.percentile(boots, q)), float(np.percentile(boots, 100 - q))]
 
 
 def paired_difference(a, b, level: float = 0.95) -> dict:
