@@ -31,7 +31,7 @@ def check(args) -> list[str]:
     if args.devices is not None and args.devices < 1:
         raise ValueError(f"--devices must be >= 1, got {args.devices}")
     if args.json:
-        from jaxsmc.analysis.storage import check_writable
+        from jaxsmc.storage import check_writable
 
         check_writable(args.json, "--json", folder=False)
     return loops
@@ -47,7 +47,7 @@ def run(args) -> int:
     results = harness.run(p, loops=loops)
     print(harness.format_table(results))
     if args.json:
-        from jaxsmc.analysis.storage import write_atomic
+        from jaxsmc.storage import write_atomic
 
         write_atomic(args.json, json.dumps(results, indent=2))
         print(f"wrote {args.json}")

@@ -2,11 +2,11 @@
 
 Same equations as ``flexarm-tracking`` with the ``asosmc`` controller in jaxsmc: the linear
 two-link plant of paper D eqs. (11)-(12) with the matched current disturbance
-(``jaxsmc.plants.flexible_arm.dynamics``: A (sin ωt cos φ + cos ωt sin φ) when the scenario's
+(``jaxsmc.systems.flexible_arm.plant.dynamics``: A (sin ωt cos φ + cos ωt sin φ) when the scenario's
 ``Params.fast_math`` says so, its default, else A sin(ωt + φ), as jaxsmc computes it), RK4 with
 the input held over the step, the adaptive super-twisting law eqs. (22)-(23) on the surfaces
 (27)-(30) with the estimates b̂ of eq. (38) advanced by explicit Euler
-(``jaxsmc.controllers.flexarm``), the rectangle-rule metrics IAE, ISE, ITAE, ITSE and the peak |e|
+(``jaxsmc.systems.flexible_arm.controllers``), the rectangle-rule metrics IAE, ISE, ITAE, ITSE and the peak |e|
 on e = (θ11 − x_d1, θ12, θ21 − x_d2, θ22), and a sample frozen when it leaves the valid set
 (|θ_i1| < 2π, |θ_i2| < π/2, finite).
 
@@ -30,8 +30,8 @@ from benchmarks.reference_common import (
     shared,
     stack_samples,
 )
-from jaxsmc.controllers.flexarm import ESTIMATED
-from jaxsmc.plants.flexible_arm import ANGLE_BOUND, DEFLECTION_BOUND
+from jaxsmc.systems.flexible_arm.controllers import ESTIMATED
+from jaxsmc.systems.flexible_arm.plant import ANGLE_BOUND, DEFLECTION_BOUND
 
 __all__ = ["ArmProblem", "problem", "run_loop", "run_vectorized", "run_numba", "METRIC_KEYS"]
 

@@ -1,7 +1,7 @@
 """The hypersonic-vehicle closed loop written three ways outside jaxsmc (paper B, FANNC).
 
 Same equations as ``hsv-case3`` with the ``fannc`` controller in jaxsmc, written here from the
-paper's equations (as ``jaxsmc.plants.hypersonic`` and ``jaxsmc.controllers.hypersonic`` state
+paper's equations (as ``jaxsmc.systems.hypersonic.plant`` and ``jaxsmc.systems.hypersonic.controllers`` state
 them), not by calling them:
 
 - plant, eq. (7) with the relative structural uncertainty (Tables 2-3):

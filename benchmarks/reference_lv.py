@@ -2,7 +2,7 @@
 
 Same equations as ``lv-multi-fault`` with the ``adaptive-sta`` controller in jaxsmc:
 
-- plant: eqs. (2)-(4) of paper A (``jaxsmc.plants.launch_vehicle.dynamics``) with J(t), the κJ̇ω
+- plant: eqs. (2)-(4) of paper A (``jaxsmc.systems.launch_vehicle.plant.dynamics``) with J(t), the κJ̇ω
   term, the paper's sinusoidal disturbance and, when the sample switches them on, sloshing and
   aerodynamics (``lv_disturbance.torque``); RK4 with the input held over the step;
 - engines: minimum-norm allocation δ_eng = A⁺ δ, per-engine faults ρ δ_eng + θ(t) (bias, loss,
@@ -44,7 +44,7 @@ from benchmarks.reference_common import (
     shared,
     stack_samples,
 )
-from jaxsmc.plants import lv_engines as eng
+from jaxsmc.systems.launch_vehicle import engines as eng
 
 __all__ = ["LVProblem", "problem", "run_loop", "run_vectorized", "run_numba", "METRIC_KEYS"]
 

@@ -1,8 +1,8 @@
 """The RLV reentry closed loop written three ways outside jaxsmc (paper C, guidance + TV-HOSM).
 
 Same equations as ``rlv-case1`` with the ``tvhosm`` cascade in jaxsmc, written here from the
-paper's equations (as ``jaxsmc.plants.reentry``, ``jaxsmc.controllers.guidance``,
-``jaxsmc.controllers.compose``, ``jaxsmc.controllers.reentry_attitude``,
+paper's equations (as ``jaxsmc.systems.reentry.plant``, ``jaxsmc.systems.reentry.guidance``,
+``jaxsmc.controllers.compose``, ``jaxsmc.systems.reentry.attitude``,
 ``jaxsmc.controllers.tvhosm`` and ``jaxsmc.controllers.differentiator`` state them), not by
 calling them. English units (ft, slug, s, lbf), angles in rad; state x = (h, θ lon, φ lat, V, γ,
 χ, α, β, σ, p, q, r), input M (ft·lbf).

@@ -9,13 +9,13 @@ mc = js.monte_carlo(sc, n=1024, seed=0)
 
 from jaxsmc import scenarios
 from jaxsmc.analysis.compare import Comparison, compare
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
-from jaxsmc.analysis.gains_io import load_gains
 from jaxsmc.analysis.montecarlo import MonteCarloResult, monte_carlo
 from jaxsmc.analysis.sensitivity import sensitivity
 from jaxsmc.analysis.tune import tune
 from jaxsmc.analysis.worstcase import worst_case
 from jaxsmc.cpu import use_cpu_cores
+from jaxsmc.scenarios import load_gains
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.rollout import Trajectory, rollout, simulate
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.version import __version__, versions

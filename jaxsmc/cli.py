@@ -76,7 +76,7 @@ def _scenario(name: str, controller: str | None, sets: dict, gains=None):
     comparison gets the same settings, and one that lacks a named gain is refused.
     """
     from jaxsmc import scenarios
-    from jaxsmc.analysis.gains_io import apply_gains
+    from jaxsmc.gains import apply_gains
 
     # the file's gains before the settings, which are checked against the law they make (below)
     sc = scenarios.get(name, controller=controller or (gains.controller if gains else None))
@@ -113,9 +113,9 @@ def _gains_file(args):
             )
         return None
     from jaxsmc import scenarios
-    from jaxsmc.analysis.gains_io import apply_gains, load_gains
+    from jaxsmc.gains import apply_gains
 
-    tuned = load_gains(path, any_task=args.gains_any_task)
+    tuned = scenarios.load_gains(path, any_task=args.gains_any_task)
     sc = scenarios.get(args.scenario)
     if tuned.plant != sc.plant.name or (args.controller and args.controller != tuned.controller):
         apply_gains(scenarios.get(args.scenario, controller=args.controller), tuned)  # refuses
@@ -171,8 +171,8 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     import jaxsmc as js
-    from jaxsmc.analysis.storage import check_writable, write_atomic
     from jaxsmc.sim.rollout import check_log_every, log_interval
+    from jaxsmc.storage import check_writable, write_atomic
 
     tuned = _gains_file(args)
     sc = _scenario(args.scenario, args.controller, _settings(args.set), tuned)
@@ -307,7 +307,7 @@ def cmd_simulate(args) -> int:
 def _dispersion(args, sc):
     """The scenario's registered dispersion with --dispersion FILE and --disp overrides applied."""
     from jaxsmc import scenarios
-    from jaxsmc.analysis.dispersion import apply_overrides, load_overrides
+    from jaxsmc.sim.dispersion import apply_overrides, load_overrides
 
     disp = scenarios.sampler(sc.name)
     changes, corr = {}, {}
@@ -438,7 +438,7 @@ def _study_record(args, names) -> dict:
 
 def _check_study_folder(out: Path, record: dict, resume: bool) -> None:
     """Refuse a foreign folder, a different study, or this study without --resume."""
-    from jaxsmc.analysis.storage import LOCK, ResultsFolderError, check_writable, read_json
+    from jaxsmc.storage import LOCK, ResultsFolderError, check_writable, read_json
 
     check_writable(out, "--out", folder=True)
     marker = out / STUDY
@@ -479,9 +479,9 @@ def cmd_montecarlo(args) -> int:
 
     import jaxsmc as js
     from jaxsmc.analysis.montecarlo import check_run_size, prepare
-    from jaxsmc.analysis.storage import check_writable, folder_lock, write_atomic
     from jaxsmc.reporting.report import envelope_lanes, write_report
     from jaxsmc.sim.keys import check_seed
+    from jaxsmc.storage import check_writable, folder_lock, write_atomic
 
     # -- every argument is checked before the first rollout ----------------------------------
     check_run_size(args.samples, args.chunk_size)
@@ -638,7 +638,7 @@ def _settings_text(args) -> str:
 def _keep_report_sections(args, out: Path) -> None:
     """A resumed study keeps its report's sensitivity and worst-case sections unless the command
     says otherwise (``--sensitivity 0`` drops one): a resume must not lose them."""
-    from jaxsmc.analysis.storage import read_json
+    from jaxsmc.storage import read_json
 
     path = out / REPORT_SECTIONS
     before = read_json(path, "report sections") if args.resume and path.exists() else {}
@@ -1292,7 +1292,7 @@ def _exit(rc: int, args) -> None:
     """Say what the interrupted command keeps and end the process now: once (the main thread
     and the watcher may both get here), on a line of its own (a progress bar may be open),
     output flushed, never in the middle of writing a file."""
-    from jaxsmc.analysis.storage import WRITING
+    from jaxsmc.storage import WRITING
 
     with _EXITING, WRITING:
         with contextlib.suppress(Exception):

@@ -16,9 +16,11 @@ import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
+    "state_dtype",
     "pytree_dataclass",
     "static_field",
     "structure_field",
@@ -160,3 +162,11 @@ def check_integer(name: str, value) -> None:
         return
     if arr.dtype.kind != "f" or not np.all(arr == np.round(arr)):
         raise ValueError(f"{name} must be integers, got {_show(arr)}")
+
+
+def state_dtype(x0):
+    """The float dtype of a run from initial state ``x0`` (an array or a pytree): that of its
+    floating leaves, promoted together (for a 1-D vector, its dtype)."""
+    dtypes = [jnp.result_type(a) for a in jax.tree_util.tree_leaves(x0)]
+    floats = [d for d in dtypes if jnp.issubdtype(d, jnp.floating)]
+    return jnp.result_type(*floats) if floats else jnp.result_type(float)

@@ -31,7 +31,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxsmc as js
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.cli import main
 from jaxsmc.controllers.switching import Switching, sig, switch
 from jaxsmc.metrics import Chattering, ControlEffort, IntegralErrors, PeakError, SettlingTime

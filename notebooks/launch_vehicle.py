@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxsmc as js
-from jaxsmc.plants import launch_vehicle as lv
+from jaxsmc.systems import launch_vehicle as lv
 
 js.use_cpu_cores()  # one XLA host device per core: run_batch shards the samples over them
 

@@ -85,7 +85,7 @@ for name, limit in (("heating_rate", 200.0), ("dynamic_pressure", 280.0), ("load
 # The plant works in the paper's English units; `reentry.to_si` converts a named quantity.
 
 # %%
-from jaxsmc.plants import reentry as rv  # noqa: E402
+from jaxsmc.systems import reentry as rv  # noqa: E402
 
 h_m, unit = rv.to_si("h", tr.x[-1, 0])
 print(f"altitude at the end of this run: {tr.x[-1, 0]:.0f} ft = {h_m:.0f} {unit}")

@@ -31,7 +31,7 @@ import numpy as np
 
 import jaxsmc as js
 from jaxsmc.metrics import Chattering, IntegralErrors
-from jaxsmc.reporting.stats import cvar
+from jaxsmc.stats import cvar
 
 js.use_cpu_cores()  # one XLA host device per core
 

@@ -25,7 +25,7 @@ from _common import command, md_table, parse_args, write_json  # noqa: E402
 import jaxsmc as js  # noqa: E402
 from jaxsmc.metrics import DEFAULT_METRICS, PeakError  # noqa: E402
 from jaxsmc.reporting.report import input_table, write_report  # noqa: E402
-from jaxsmc.reporting.stats import clopper_pearson_interval, spearman, wilson_interval  # noqa: E402
+from jaxsmc.stats import clopper_pearson_interval, spearman, wilson_interval  # noqa: E402
 
 CONTROLLERS = ("fannc", "annc", "mrac")
 CHANNELS = ("alpha", "beta", "bank")

@@ -27,7 +27,7 @@ from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.reporting.report import envelopes, input_table, write_report  # noqa: E402
-from jaxsmc.reporting.stats import (  # noqa: E402
+from jaxsmc.stats import (  # noqa: E402
     clopper_pearson_interval,
     paired_difference,
     spearman,

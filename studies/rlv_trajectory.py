@@ -15,8 +15,8 @@ Two problems, one transcription:
   γ = −1.064°, χ = 0, latitude = longitude = 0) over the rotating Earth, the same TAEM box, path
   constraints Q̇ ≤ 200 BTU/ft²/s, q ≤ 280 lbf/ft², n ≤ 2.5, maximum cross-range. Also solves the
   Betts benchmark (a node-convergence sweep at full size). ``--write-package-data`` ships the paper
-  solution as ``jaxsmc/plants/data/rlv_nominal.json`` (read by
-  ``jaxsmc.plants.reentry_trajectory``).
+  solution as ``jaxsmc/systems/reentry/data/rlv_nominal.json`` (read by
+  ``jaxsmc.systems.reentry.trajectory``).
 
 Transcription: Hermite–Simpson (separated form) on a uniform mesh of ``--nodes`` mesh points in
 normalised time τ = t/t_f ∈ [0, 1] with the free final time t_f as a decision variable; states and

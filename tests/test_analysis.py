@@ -6,7 +6,7 @@ import pytest
 import toy
 
 import jaxsmc as js
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.analysis.sensitivity import sensitivity
 from jaxsmc.analysis.worstcase import worst_case
 from jaxsmc.pytree import pytree_dataclass

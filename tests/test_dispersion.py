@@ -6,7 +6,7 @@ import toy
 from scipy import stats
 
 import jaxsmc as js
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 
 DISP = Dispersion(
     (

@@ -163,7 +163,7 @@ def test_validate_errors_name_the_field():
 def test_registry_names_and_clashes():
     """get(name) runs under the registered name (its dispersion, its title), whatever the
     factory calls its scenario; a name held by another factory is refused in either order."""
-    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+    from jaxsmc.sim.dispersion import Dispersion, Uncertain
 
     narrow = Dispersion((Uncertain("params.b", "uniform", 0.99, 1.01, mode="scale"),))
     js.scenarios.register("byo-v2", byo.nominal, narrow, "a variant")
@@ -183,7 +183,7 @@ def test_registry_names_and_clashes():
 def test_dispersion_entries_that_cannot_work_are_refused():
     """A continuous 'set' law into an integer field would truncate every draw; a virtual entry
     the finish hook ignores would fill mc.inputs with values that change nothing."""
-    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+    from jaxsmc.sim.dispersion import Dispersion, Uncertain
 
     sc = byo.nominal().replace(x0=jnp.asarray([1.0, 0.0]))
     whole = sc.replace(gains=sc.gains.replace(lam=5))
@@ -204,7 +204,7 @@ def test_dispersion_entries_that_cannot_work_are_refused():
 def test_guide_tied_in_scale_mode_writes_the_same_factor():
     """docs/extending.md: with mode="scale", tied=("model.b",) on params.b gives each path its own
     nominal × the same factor, keeping their ratio, not their value."""
-    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+    from jaxsmc.sim.dispersion import Dispersion, Uncertain
     from jaxsmc.sim.batch import sample
 
     disp = Dispersion(
@@ -223,7 +223,7 @@ def test_guide_tied_in_scale_mode_writes_the_same_factor():
 def test_guide_finish_derives_a_parameter_from_the_drawn_ones():
     """docs/extending.md's finish(sc, values) -> sc: J = m l² follows every draw of m and l;
     dispersing J as well is refused (the hook overwrites it)."""
-    from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+    from jaxsmc.sim.dispersion import Dispersion, Uncertain
     from jaxsmc.pytree import pytree_dataclass
     from jaxsmc.sim.batch import sample
     from jaxsmc.sim.system import Plant

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from jaxsmc import scenarios
-from jaxsmc.plants import flexible_arm as arm
-from jaxsmc.plants import hypersonic as hsv
-from jaxsmc.plants import launch_vehicle as lv
-from jaxsmc.plants import reentry
+from jaxsmc.systems.flexible_arm import plant as arm
+from jaxsmc.systems.hypersonic import plant as hsv
+from jaxsmc.systems.launch_vehicle import plant as lv
+from jaxsmc.systems.reentry import plant as reentry
 from jaxsmc.sim import batch
 from jaxsmc.sim.batch import run_batch
 from jaxsmc.sim.fastmath import EXACT_RANGE, MAX_ABS_ERROR, sincos

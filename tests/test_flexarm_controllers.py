@@ -11,11 +11,11 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 import jaxsmc as js
-from jaxsmc.controllers import flexarm as fc
-from jaxsmc.controllers import mpc as fm
+from jaxsmc.systems.flexible_arm import controllers as fc
+from jaxsmc.systems.flexible_arm import mpc as fm
 from jaxsmc.controllers.switching import Switching
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.plants import flexible_arm as fa
+from jaxsmc.systems.flexible_arm import plant as fa
 from jaxsmc.sim.rollout import rollout
 
 NAMES = ("smc", "sosmc", "asmc", "asosmc", "mpc")

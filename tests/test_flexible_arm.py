@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.plants import flexible_arm as fa
-from jaxsmc.scenarios import flexarm as scn
+from jaxsmc.systems.flexible_arm import plant as fa
+from jaxsmc.systems.flexible_arm import scenarios as scn
 
 # Quanser config_2dslf.m, written out from its published formulas (independent of the module).
 _IN = 0.0254

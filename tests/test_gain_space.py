@@ -21,7 +21,8 @@ import pytest
 
 import jaxsmc as js
 from jaxsmc.analysis.gain_space import REASONS, gain_space
-from jaxsmc.analysis.gains_io import load_gains, save_gains
+from jaxsmc.gains import save_gains
+from jaxsmc.scenarios import load_gains
 from jaxsmc.analysis.surrogate import training_law
 from jaxsmc.pytree import structure
 
@@ -30,7 +31,7 @@ from jaxsmc.pytree import structure
 # command limited to ±u_max (an output limit: structure, as docs/extending.md declares it).
 USER_MODULE = """
 import jax, jax.numpy as jnp
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.controllers.switching import Switching, switch
 from jaxsmc.pytree import pytree_dataclass, structure_field
 from jaxsmc.scenarios import register

@@ -10,11 +10,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import jaxsmc as js
-from jaxsmc.controllers import hypersonic as hc
+from jaxsmc.systems.hypersonic import controllers as hc
 from jaxsmc.controllers.switching import KINDS, Switching
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.plants import hypersonic as hv
-from jaxsmc.scenarios import hypersonic as scn
+from jaxsmc.systems.hypersonic import plant as hv
+from jaxsmc.systems.hypersonic import scenarios as scn
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.system import Controller
 

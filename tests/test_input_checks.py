@@ -15,8 +15,8 @@ import toy
 
 import jaxsmc as js
 from jaxsmc import scenarios
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain, apply_overrides, load_overrides
-from jaxsmc.plants import launch_vehicle as lv
+from jaxsmc.sim.dispersion import Dispersion, Uncertain, apply_overrides, load_overrides
+from jaxsmc.systems.launch_vehicle import plant as lv
 from jaxsmc.pytree import InputWarning, pytree_dataclass, static_field
 
 ARM = "flexarm-regulation"
@@ -188,7 +188,7 @@ def test_default_onset_window_is_unchanged_for_long_flights():
 
 
 def lv_window(sc):
-    from jaxsmc.scenarios.launch_vehicle import onset_window
+    from jaxsmc.systems.launch_vehicle.scenarios import onset_window
 
     return onset_window(sc)
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmc.plants import launch_vehicle as lv
+from jaxsmc.systems.launch_vehicle import plant as lv
 from jaxsmc.sim.integrators import rk4
 
 RNG = np.random.default_rng(0)

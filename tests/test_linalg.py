@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmc.plants import reentry
+from jaxsmc.systems.reentry import plant as reentry
 from jaxsmc.sim.linalg import cross, inv3, mtv, mv
 
 

@@ -10,8 +10,8 @@ import jaxsmc as js
 from jaxsmc.controllers import fuzzy
 from jaxsmc.controllers.adaptive_sta import AdaptiveSTAState, fuzzy_input
 from jaxsmc.controllers.super_twisting import STAState
-from jaxsmc.plants import launch_vehicle as lv
-from jaxsmc.scenarios import launch_vehicle as lvs
+from jaxsmc.systems.launch_vehicle import plant as lv
+from jaxsmc.systems.launch_vehicle import scenarios as lvs
 
 NAMES = ("adaptive-sta", "sta", "smc", "smc-bl")
 

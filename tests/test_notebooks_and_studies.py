@@ -80,7 +80,7 @@ def _expected_tuning() -> str:
     here from a plain Monte-Carlo run of the same seed: CVaR95 over samples 0..7 (validation) of
     IAE over the mean IAE of samples 8..11 (training)."""
     import jaxsmc as js
-    from jaxsmc.reporting.stats import cvar
+    from jaxsmc.stats import cvar
 
     sc = js.scenarios.get("flexarm-regulation", controller="smc", t_final=0.5, integrator="euler")
     iae = js.monte_carlo(sc, n=12, seed=0, progress=False).total("iae")

@@ -1,4 +1,4 @@
-"""Paper C's 6-DOF reentry plant (jaxsmc/plants/reentry.py) against independent references:
+"""Paper C's 6-DOF reentry plant (jaxsmc/systems/reentry/plant.py) against independent references:
 Newton's law in Cartesian Earth-fixed axes, direction-cosine matrices, the paper's scalar
 eqs. (7)-(9), Betts' per-degree Shuttle data, SciPy's DOP853, conservation laws and SI factors."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from jaxsmc.plants import reentry as rv
+from jaxsmc.systems.reentry import plant as rv
 from jaxsmc.sim.integrators import rk4
 
 DEG = math.pi / 180.0

@@ -16,7 +16,7 @@ import pytest
 
 import jaxsmc as js
 from jaxsmc.analysis.montecarlo import ResultsFolderError
-from jaxsmc.analysis.storage import folder_lock, write_atomic
+from jaxsmc.storage import folder_lock, write_atomic
 from jaxsmc.sim.keys import seed_key
 
 ARM = "flexarm-tracking"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.analysis.montecarlo import MonteCarloResult
 from jaxsmc.reporting.report import categories, rank_eta, write_report
 

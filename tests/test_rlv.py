@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.controllers import guidance as gd
+from jaxsmc.systems.reentry import guidance as gd
 from jaxsmc.metrics import evaluate, streaming
 from jaxsmc.metrics.signals import SignalPeak, SignalSettling, Terminal
-from jaxsmc.plants import reentry as rv
-from jaxsmc.scenarios import reentry as rs
+from jaxsmc.systems.reentry import plant as rv
+from jaxsmc.systems.reentry import scenarios as rs
 
 
 def _fly(p, x0, k_scale, step=0.25):

@@ -1,5 +1,5 @@
 """Paper C's offline trajectory design (studies/rlv_trajectory.py) and its shipped nominal
-(jaxsmc/plants/data/rlv_nominal.json, read by jaxsmc.plants.reentry_trajectory)."""
+(jaxsmc/systems/reentry/data/rlv_nominal.json, read by jaxsmc.systems.reentry.trajectory)."""
 
 import json
 import subprocess
@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmc.plants import reentry_trajectory as rt
+from jaxsmc.systems.reentry import trajectory as rt
 
 ROOT = Path(__file__).resolve().parents[1]
 DEG = np.pi / 180.0
@@ -93,7 +93,7 @@ _META_KEY = {"qdot": "qdot_btu_ft2_s", "qbar": "qbar_psf", "n": "n_g"}
 def _translational():
     """The JAX plant's translational equations, or None if that module is not there yet."""
     try:
-        from jaxsmc.plants import reentry
+        from jaxsmc.systems.reentry import plant as reentry
     except ImportError:
         return None
     if not hasattr(reentry, "translational"):
@@ -102,7 +102,7 @@ def _translational():
 
 
 def test_open_loop_integration_reaches_taem():
-    """Integrate the plant's eqs. (1)-(6) (jaxsmc.plants.reentry.translational, x64) with SciPy's
+    """Integrate the plant's eqs. (1)-(6) (jaxsmc.systems.reentry.plant.translational, x64) with SciPy's
     adaptive DOP853 under the shipped α(t), σ(t) (Nominal.at): the end state is in the TAEM box.
     An independent check of the collocation: neither the integrator nor the model code is the
     solver's. (Until the JAX plant lands, the study's model evaluated with NumPy stands in.)"""

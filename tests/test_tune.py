@@ -20,7 +20,8 @@ import toy
 import jaxsmc as js
 from jaxsmc.analysis import tune as T
 from jaxsmc.analysis.gain_space import gain_space
-from jaxsmc.analysis.gains_io import load_gains, save_gains
+from jaxsmc.gains import save_gains
+from jaxsmc.scenarios import load_gains
 from jaxsmc.analysis.objectives import Objective, tune_objective
 from jaxsmc.analysis.tune_result import validate
 

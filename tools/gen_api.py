@@ -30,16 +30,19 @@ OUT = ROOT / "docs" / "api.md"
 #: Sections in this order (then any other module of the package, sorted).
 GROUPS = (
     "jaxsmc",
+    "jaxsmc.pytree",
+    "jaxsmc.stats",
+    "jaxsmc.storage",
+    "jaxsmc.paths",
+    "jaxsmc.cpu",
     "jaxsmc.sim",
-    "jaxsmc.plants",
-    "jaxsmc.controllers",
     "jaxsmc.metrics",
+    "jaxsmc.controllers",
+    "jaxsmc.systems",
+    "jaxsmc.gains",
     "jaxsmc.scenarios",
     "jaxsmc.analysis",
     "jaxsmc.reporting",
-    "jaxsmc.paths",
-    "jaxsmc.pytree",
-    "jaxsmc.cpu",
 )
 #: Modules left out: documented elsewhere.
 SKIP = ("jaxsmc.cli",)

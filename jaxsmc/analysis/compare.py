@@ -7,8 +7,8 @@ from __future__ import annotations
 import dataclasses
 
 from jaxsmc.analysis.montecarlo import _differences, check_run_size, monte_carlo, prepare, study
-from jaxsmc.reporting.stats import paired_difference, paired_proportion_difference
 from jaxsmc.sim.keys import check_seed
+from jaxsmc.stats import paired_difference, paired_proportion_difference
 
 __all__ = ["compare", "Comparison"]
 

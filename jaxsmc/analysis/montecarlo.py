@@ -18,12 +18,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxsmc.analysis.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
-from jaxsmc.reporting.stats import describe, wilson_interval
 from jaxsmc.sim import progress
 from jaxsmc.sim.batch import count_blocks, run_batch
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.stats import describe, wilson_interval
+from jaxsmc.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
 from jaxsmc.version import versions
 
 __all__ = ["monte_carlo", "MonteCarloResult", "ResultsFolderError"]
@@ -480,7 +480,7 @@ def prepare(sc: Scenario, sampler) -> list[str]:
 
     nominal = scenarios.registered(sc)
     if nominal is not None:
-        from jaxsmc.analysis.dispersion import lost_settings
+        from jaxsmc.sim.dispersion import lost_settings
 
         lost = lost_settings(sc, nominal, sampler)
         if lost:

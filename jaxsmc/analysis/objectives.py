@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.reporting.stats import bootstrap_risk, cvar_count
+from jaxsmc.stats import bootstrap_risk, cvar_count
 
 __all__ = ["Objective", "objective", "describe", "TuneObjective", "tune_objective"]
 

@@ -24,13 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.analysis.dispersion import Dispersion
 from jaxsmc.analysis.montecarlo import prepare
 from jaxsmc.analysis.objectives import objective
-from jaxsmc.reporting.stats import spearman
 from jaxsmc.sim.batch import sample, sample_values
+from jaxsmc.sim.dispersion import Dispersion
 from jaxsmc.sim.keys import seed_key
 from jaxsmc.sim.rollout import rollout
+from jaxsmc.stats import spearman
 
 __all__ = ["sensitivity", "SensitivityResult", "entry_std"]
 

@@ -10,7 +10,7 @@ job has its module: the objective (``TuneObjective``, ``tune_objective``) in
 ``jaxsmc.analysis.objectives``, the gains as a vector θ in ``jaxsmc.analysis.gain_space``, the
 smooth surrogate in ``jaxsmc.analysis.surrogate``, the CMA-ES baseline in
 ``jaxsmc.analysis.baselines``, the result and its judging on the validation samples in
-``jaxsmc.analysis.tune_result``, the bootstrap in ``jaxsmc.reporting.stats``.
+``jaxsmc.analysis.tune_result``, the bootstrap in ``jaxsmc.stats``.
 
 Samples. Every sample is a Monte-Carlo sample of ``seed``, drawn through the one per-sample path
 (``jaxsmc.sim.batch.sample``): validation = samples ``[0, n_val)`` (exactly what
@@ -107,14 +107,6 @@ from jaxsmc.analysis.baselines import cma_baseline, cma_es
 from jaxsmc.analysis.gain_space import GainSpace, gain_space
 from jaxsmc.analysis.montecarlo import _differences, check_run_size, prepare, study
 from jaxsmc.analysis.objectives import TuneObjective, tune_objective
-from jaxsmc.analysis.storage import (
-    LOCK,
-    ResultsFolderError,
-    check_writable,
-    folder_lock,
-    read_json,
-    write_atomic,
-)
 from jaxsmc.analysis.surrogate import (
     default_width,
     gains_at,
@@ -123,10 +115,19 @@ from jaxsmc.analysis.surrogate import (
     width_schedule,
 )
 from jaxsmc.analysis.tune_result import FORMAT, TuneResult, held_out, jsonable, validate
+from jaxsmc.pytree import state_dtype
 from jaxsmc.sim.batch import sample
 from jaxsmc.sim.keys import check_seed, seed_key
-from jaxsmc.sim.rollout import rollout, state_dtype
+from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.storage import (
+    LOCK,
+    ResultsFolderError,
+    check_writable,
+    folder_lock,
+    read_json,
+    write_atomic,
+)
 
 __all__ = [
     "tune",

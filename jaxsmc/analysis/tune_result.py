@@ -18,13 +18,13 @@ import numpy as np
 
 from jaxsmc import scenarios
 from jaxsmc.analysis.gain_space import REASONS, GainSpace
-from jaxsmc.analysis.gains_io import gains_to_json, save_gains
 from jaxsmc.analysis.objectives import TuneObjective
-from jaxsmc.analysis.storage import write_atomic
 from jaxsmc.analysis.surrogate import training_law
-from jaxsmc.reporting.stats import paired_difference, wilson_interval
+from jaxsmc.gains import gains_to_json, save_gains
 from jaxsmc.sim.batch import run_batch
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.stats import paired_difference, wilson_interval
+from jaxsmc.storage import write_atomic
 from jaxsmc.version import versions
 
 __all__ = ["TuneResult", "validate", "held_out", "jsonable", "FORMAT"]

@@ -22,12 +22,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxsmc.analysis.dispersion import Dispersion
 from jaxsmc.analysis.montecarlo import prepare
 from jaxsmc.analysis.objectives import objective
+from jaxsmc.pytree import state_dtype
 from jaxsmc.sim.batch import sample
+from jaxsmc.sim.dispersion import Dispersion
 from jaxsmc.sim.keys import seed_key
-from jaxsmc.sim.rollout import rollout, state_dtype
+from jaxsmc.sim.rollout import rollout
 
 __all__ = ["worst_case", "WorstCaseResult"]
 

@@ -13,7 +13,7 @@ a fixed-step solve for tanh), the selection of Sgn at the next sample's predicte
 
 The controllers are plant-agnostic: ``make(terms_fn)`` binds them to a plant's error system,
 ``terms_fn(model, t, y, ref)`` returning an object with ``e1``, ``e2``, ``f1``, ``ddx1d`` and
-``g_inv(v)`` (see ``jaxsmc.plants.launch_vehicle.TrackingTerms``).
+``g_inv(v)`` (see ``jaxsmc.systems.launch_vehicle.plant.TrackingTerms``).
 
 Default gains for task ``"launch-vehicle"`` (paper A gives none for these baselines):
 - c = 1 (paper A's surface);

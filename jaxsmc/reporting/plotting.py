@@ -54,7 +54,7 @@ def save(fig, path) -> Path:
     of its suffix) and close it."""
     import io
 
-    from jaxsmc.analysis.storage import write_atomic
+    from jaxsmc.storage import write_atomic
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmc.analysis.montecarlo import MonteCarloResult
-from jaxsmc.analysis.storage import write_atomic
 from jaxsmc.metrics import ERROR_KEYS
-from jaxsmc.reporting.stats import spearman
+from jaxsmc.stats import spearman
+from jaxsmc.storage import write_atomic
 
 __all__ = [
     "write_report",
@@ -493,7 +493,7 @@ def _conclusion(results, summaries: dict, metric: str, inputs: dict, top: list, 
 
 
 def _summary_section(results, summaries: dict, metric: str, title) -> list:
-    from jaxsmc.reporting.stats import clopper_pearson_interval, cvar
+    from jaxsmc.stats import clopper_pearson_interval, cvar
 
     first = results[0]
     lines = [

@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxsmc.sim.rollout import rollout, state_dtype
+from jaxsmc.pytree import state_dtype
+from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.scenario import Scenario
 
 __all__ = [

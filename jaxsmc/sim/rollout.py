@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.metrics import streaming
+from jaxsmc.pytree import state_dtype
 from jaxsmc.sim import progress
 from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.integrators import INCREMENT_FNS, compensated_add, stage_offsets, stage_times
@@ -43,7 +44,6 @@ __all__ = [
     "Trajectory",
     "log_interval",
     "check_log_every",
-    "state_dtype",
 ]
 
 
@@ -178,14 +178,6 @@ def _all_finite(x):
         for b in parts:
             out = b if out is None else out & b
     return out
-
-
-def state_dtype(x0):
-    """The float dtype of a run from initial state ``x0`` (an array or a pytree): that of its
-    floating leaves, promoted together (for a 1-D vector, its dtype)."""
-    dtypes = [jnp.result_type(a) for a in jax.tree_util.tree_leaves(x0)]
-    floats = [d for d in dtypes if jnp.issubdtype(d, jnp.floating)]
-    return jnp.result_type(*floats) if floats else jnp.result_type(float)
 
 
 def _noisy(y, noise, key):

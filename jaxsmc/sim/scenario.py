@@ -24,6 +24,7 @@ from jaxsmc.pytree import (
     check_nonnegative,
     check_positive,
     pytree_dataclass,
+    state_dtype,
     static_field,
 )
 from jaxsmc.sim.system import Controller, Plant
@@ -221,8 +222,6 @@ class Scenario:
         value is a float32 by chance once in ~5·10⁸, so a whole table of them does not pass for
         one.
         """
-        from jaxsmc.sim.rollout import state_dtype
-
         if state_dtype(self.x0) != np.float64:
             return []
         out = []
@@ -279,8 +278,6 @@ class Scenario:
         """Every floating leaf fits the run's precision (that of ``x0``): a value finite in
         float64 but past float32's largest (1e39) is inf once a float32 run casts it, and its
         sample "diverges at step 0" with no word of why."""
-        from jaxsmc.sim.rollout import state_dtype
-
         dtype = state_dtype(self.x0)
         big = float(jnp.finfo(dtype).max)
         for field in ("params", "model", "gains", "ref_params", "x0", "sensor_noise"):

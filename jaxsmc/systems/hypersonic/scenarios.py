@@ -23,11 +23,10 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
-from jaxsmc.controllers.hypersonic import ANNC, FANNC, MRAC
-from jaxsmc.plants import hypersonic as hv
-from jaxsmc.scenarios import register
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.systems.hypersonic import plant as hv
+from jaxsmc.systems.hypersonic.controllers import ANNC, FANNC, MRAC
 
 __all__ = [
     "CONTROLLERS",
@@ -248,17 +247,3 @@ def _with_sensor_noise(sc: Scenario, v: dict) -> Scenario:
 
 #: The Monte-Carlo dispersion of each scenario (``DISPERSIONS[name].table()`` lists it).
 DISPERSIONS = {f"hsv-case{n}": _dispersion(n) for n in CASES}
-
-_WHAT = {
-    1: "all 1 %, Δf = 0.1 rad/s²",
-    2: "up to 4 %, Δf up to 0.25 rad/s²",
-    3: "up to 6 %, Δf up to 0.35 rad/s²",
-}
-for _n in CASES:
-    register(
-        f"hsv-case{_n}",
-        lambda _n=_n: case(_n),
-        DISPERSIONS[f"hsv-case{_n}"],
-        f"paper B: hypersonic vehicle evasion manoeuvre, uncertainty case {_n} "
-        f"({_WHAT[_n]}; 30 s, 1 ms)",
-    )

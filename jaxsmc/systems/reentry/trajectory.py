@@ -1,16 +1,16 @@
 """The nominal reentry trajectory of paper C (sec. 3.1), shipped as package data.
 
-``jaxsmc/plants/data/rlv_nominal.json`` holds the offline maximum-cross-range solution of paper C's
-problem (entry h = 260 000 ft, V = 24 061 ft/s, γ = −1.064°, χ = 0; TAEM h = 80 000 ft,
+``data/rlv_nominal.json`` beside this module holds the offline maximum-cross-range solution of
+paper C's problem (entry h = 260 000 ft, V = 24 061 ft/s, γ = −1.064°, χ = 0; TAEM h = 80 000 ft,
 V = 2 500 ft/s, γ = −5°; Q̇ ≤ 200 BTU/ft²/s, q ≤ 280 lbf/ft², n ≤ 2.5; rotating Earth), computed by
 Hermite–Simpson collocation with CasADi + IPOPT in ``studies/rlv_trajectory.py
 --write-package-data``. This module reads it with NumPy only (CasADi is not needed at run time).
 
-Conventions (those of ``jaxsmc.plants.reentry.translational``): x = (h ft, θ longitude rad,
+Conventions (those of ``jaxsmc.systems.reentry.plant.translational``): x = (h ft, θ longitude rad,
 φ latitude rad, V ft/s, γ rad, χ heading from north rad), u = (α rad, σ rad), β = 0; σ > 0 turns
 right. Time starts at 0 at the entry point.
 
-    from jaxsmc.plants import reentry_trajectory as rt
+    from jaxsmc.systems.reentry import trajectory as rt
     nom = rt.load()                 # Nominal pytree: t (n,), x (n, 6), u (n, 2), xdot (n, 6)
     x, u = nom.at(100.0)            # jittable, linear interpolation, clamped at the ends
     xdot, udot = nom.rate(100.0)    # the model's ẋ interpolated; u̇ of the piecewise-linear u

@@ -22,11 +22,10 @@ import math
 
 import jax.numpy as jnp
 
-from jaxsmc import scenarios
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
 from jaxsmc.controllers import adaptive_sta, smc, super_twisting
-from jaxsmc.plants import launch_vehicle as lv
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.systems.launch_vehicle import plant as lv
 
 __all__ = [
     "CONTROLLERS",
@@ -379,19 +378,3 @@ DISPERSION = Dispersion(
 The paper's sinusoid stays; the controller's ``model`` is never changed.
 """
 sample = DISPERSION  # sample(key, sc) -> sc, the registered sampler
-
-
-scenarios.register(
-    "lv-multi-fault",
-    multi_fault,
-    sample,
-    "paper A §3.1: launch vehicle, booster 4 / core 1 bias at 20 s, booster 2 "
-    "50 % loss at 40 s (60 s, 1 ms)",
-)
-scenarios.register(
-    "lv-timevarying-fault",
-    timevarying_fault,
-    sample,
-    "paper A §3.2: launch vehicle, booster 3 bias 3 deg + 0.5 deg sin(0.5 t) "
-    "from 20 s (60 s, 1 ms)",
-)

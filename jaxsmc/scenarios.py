@@ -1,7 +1,9 @@
-"""Named scenarios: ``names()``, ``get(name, controller=..., **overrides)``, ``sampler(name)``.
+"""The registry: scenario names -> the system's factory, dispersion and one-line description.
 
-Each plant's scenario module registers a factory (returns the nominal Scenario) and a dispersion
-sampler ``sample(key, scenario) -> scenario`` (jittable; draws one Monte-Carlo sample) per name.
+``names()``, ``get(name, controller=..., **overrides)``, ``sampler(name)``, ``register(...)``.
+The table below imports the systems (``jaxsmc.systems.<name>.scenarios``); a system never
+imports the registry. Names are resolved here and in the command line, nowhere deeper: the
+analyses take a ``Scenario`` and a sampler.
 """
 
 from __future__ import annotations
@@ -12,17 +14,26 @@ import numbers
 import warnings
 from collections.abc import Callable
 
+import jax
 import numpy as np
 
+from jaxsmc import gains as gains_file
 from jaxsmc import paths
-from jaxsmc.pytree import check_choice
-from jaxsmc.sim.scenario import Scenario
+from jaxsmc.controllers.switching import Switching, unread, with_switching
+from jaxsmc.gains import TunedGains, apply_gains
+from jaxsmc.pytree import InputWarning, check_choice
+from jaxsmc.sim.scenario import INTEGRATORS, Scenario
+from jaxsmc.systems.flexible_arm import scenarios as flexible_arm
+from jaxsmc.systems.hypersonic import scenarios as hypersonic
+from jaxsmc.systems.launch_vehicle import scenarios as launch_vehicle
+from jaxsmc.systems.reentry import scenarios as reentry
 
 __all__ = [
     "names",
     "get",
     "sampler",
     "register",
+    "load_gains",
     "override",
     "settable",
     "check",
@@ -31,6 +42,7 @@ __all__ = [
     "describe",
     "check_read",
     "Entry",
+    "BUILT_IN",
     "SCALAR_SETTINGS",
     "TREE_SETTINGS",
 ]
@@ -47,7 +59,64 @@ class Entry:
     description: str
 
 
-_REGISTRY: dict[str, Entry] = {}
+_HSV = "paper B: hypersonic vehicle evasion manoeuvre, uncertainty case"
+_RLV = f"{reentry.T_FINAL:g} s, 0.5 ms"
+
+#: The papers' scenarios, one line each: a fifth system is one folder under ``jaxsmc/systems/``
+#: and one line here (or ``register`` from the user's own module, docs/extending.md).
+BUILT_IN = {
+    "flexarm-regulation": Entry(
+        flexible_arm.regulation,
+        flexible_arm.DISPERSION,
+        "paper D: two-link flexible arm regulated from x(0) = (0.15, 0.1, 0, 0, 0.2, 0.15, 0, 0)",
+    ),
+    "flexarm-tracking": Entry(
+        flexible_arm.tracking,
+        flexible_arm.DISPERSION,
+        "paper D: two-link flexible arm tracking 0.2 sin(π t) rad on both drives",
+    ),
+    "lv-multi-fault": Entry(
+        launch_vehicle.multi_fault,
+        launch_vehicle.DISPERSION,
+        "paper A §3.1: launch vehicle, booster 4 / core 1 bias at 20 s, booster 2 50 % loss at "
+        "40 s (60 s, 1 ms)",
+    ),
+    "lv-timevarying-fault": Entry(
+        launch_vehicle.timevarying_fault,
+        launch_vehicle.DISPERSION,
+        "paper A §3.2: launch vehicle, booster 3 bias 3 deg + 0.5 deg sin(0.5 t) from 20 s "
+        "(60 s, 1 ms)",
+    ),
+    "hsv-case1": Entry(
+        lambda: hypersonic.case(1),
+        hypersonic.DISPERSIONS["hsv-case1"],
+        f"{_HSV} 1 (all 1 %, Δf = 0.1 rad/s²; 30 s, 1 ms)",
+    ),
+    "hsv-case2": Entry(
+        lambda: hypersonic.case(2),
+        hypersonic.DISPERSIONS["hsv-case2"],
+        f"{_HSV} 2 (up to 4 %, Δf up to 0.25 rad/s²; 30 s, 1 ms)",
+    ),
+    "hsv-case3": Entry(
+        lambda: hypersonic.case(3),
+        hypersonic.DISPERSIONS["hsv-case3"],
+        f"{_HSV} 3 (up to 6 %, Δf up to 0.35 rad/s²; 30 s, 1 ms)",
+    ),
+    "rlv-case1": Entry(
+        lambda: reentry.case("rlv-case1"),
+        reentry.DISPERSIONS["rlv-case1"],
+        "paper C case 1: RLV reentry to TAEM, guidance + TV-HOSM attitude (r = 2, tf = 2 s; "
+        f"{_RLV})",
+    ),
+    "rlv-case2": Entry(
+        lambda: reentry.case("rlv-case2"),
+        reentry.DISPERSIONS["rlv-case2"],
+        "paper C case 2: RLV reentry, TV-HOSM with virtual control (r = 3, tf = 2 s, settable: "
+        f"--set gains.inner.tf=5; {_RLV})",
+    ),
+}
+
+_REGISTRY: dict[str, Entry] = dict(BUILT_IN)
 
 
 def register(name: str, factory: Callable[[], Scenario], sampler: Callable, description: str):
@@ -57,7 +126,6 @@ def register(name: str, factory: Callable[[], Scenario], sampler: Callable, desc
     A name already registered with another factory (a built-in one, say) is refused; the same
     factory again (a notebook cell run twice) replaces the entry. ``get(name)`` returns the
     factory's scenario under ``name``."""
-    _load()  # the built-ins first, so that a clash is found whatever the order
     old = _REGISTRY.get(name)
     if old is not None and _qualname(old.factory) != _qualname(factory):
         raise ValueError(
@@ -71,20 +139,12 @@ def _qualname(fn) -> str:
     return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
 
 
-def _load() -> None:
-    # Plant scenario modules register themselves on import; imported lazily to keep
-    # `import jaxsmc` light.
-    from jaxsmc.scenarios import flexarm, hypersonic, launch_vehicle, reentry  # noqa: F401
-
-
 def names() -> list[str]:
     """The registered scenario names, sorted."""
-    _load()
     return sorted(_REGISTRY)
 
 
 def entry(name: str) -> Entry:
-    _load()
     check_choice("scenario", name, _REGISTRY)
     return _REGISTRY[name]
 
@@ -108,25 +168,50 @@ def get(name: str, controller: str | None = None, **overrides) -> Scenario:
     sc = entry(name).factory()
     if sc.name != name:  # the registered name picks the dispersion, the report's title, ...
         sc = sc.replace(name=name)
-    if controller is None and getattr(gains, "plant", None) == sc.plant.name:
+    if controller is None and isinstance(gains, TunedGains) and gains.plant == sc.plant.name:
         controller = gains.controller  # a gains file names its controller
     if controller is not None:
         if not isinstance(controller, str):
             raise ValueError(f"controller must be a name, got {controller!r}")
         sc = sc.replace(controller=controller)
     if gains is not None:
-        from jaxsmc.analysis.gains_io import apply_gains
-
         sc = apply_gains(sc, gains)
     for key, value in overrides.items():
         sc = override(sc, key, value)
     check_read(sc, overrides, gains)
     if any(k.split(".")[-1] == "faults" or ".faults." in k for k in overrides):
-        from jaxsmc.pytree import InputWarning
-
         for line in check(sc):
             warnings.warn(f"{name}: {line}", InputWarning, stacklevel=2)
     return sc
+
+
+def load_gains(path, like=None, any_task: bool = False) -> TunedGains:
+    """Read a gains file written by ``jaxsmc tune`` (or ``jaxsmc.gains.save_gains``) on the
+    structure of the default gains of the registered scenario and controller it names, or of
+    ``like`` (a Scenario or gains of its controller; for a scenario of one's own that is not
+    registered). ``any_task``: allow them on a scenario or task other than the file's
+    (``--gains-any-task``; refused otherwise when applied). ``js.load_gains``."""
+    return gains_file.load_gains(path, _file_defaults if like is None else like, any_task)
+
+
+def _file_defaults(record: dict, path):
+    """The default gains of a gains file's scenario and controller: the structure it is read
+    against."""
+    name = record.get("scenario", "")
+    if name not in _REGISTRY:
+        raise ValueError(
+            f"gains file {path} was made on scenario {name!r}, which is not registered; "
+            "read it with load_gains(path, like=<a Scenario or gains of its controller>)"
+        )
+    sc = _REGISTRY[name].factory()
+    table = dict(sc.controllers) or {sc.controller.name: sc.controller}
+    ctrl = table.get(record["controller"])
+    if ctrl is None:
+        raise ValueError(
+            f"gains file {path} is for controller {record['controller']!r}, which scenario "
+            f"{name!r} does not have (it has {', '.join(sorted(table))})"
+        )
+    return ctrl.default_gains(record.get("task") or sc.task)
 
 
 def sampler(name: str) -> Callable:
@@ -298,16 +383,12 @@ def _scalar(sc: Scenario, key: str, value) -> Scenario:
     if key == "integrator":
         if not isinstance(value, str):
             raise ValueError(f"{key} must be a name, got {value!r}")
-        from jaxsmc.sim.scenario import INTEGRATORS
-
         check_choice("integrator", value, INTEGRATORS)
         return sc.replace(integrator=value)
     if key == "sensor_noise":
         return sc.replace(sensor_noise=None if value is None else _numbers(key, value))
     if key in ("switching", "switching_eps"):
         # Every sign/sig term of the controller (jaxsmc.controllers.switching); ε is a leaf.
-        from jaxsmc.controllers.switching import with_switching
-
         if key == "switching":
             if not isinstance(value, str):
                 raise ValueError(f"switching must be a name (sign, sat, tanh), got {value!r}")
@@ -317,8 +398,6 @@ def _scalar(sc: Scenario, key: str, value) -> Scenario:
     if key == "discretization":
         # Explicit (sample and hold, the papers') or implicit (backward Euler) switching of every
         # sign term (jaxsmc.controllers.implicit); static, so a change compiles a new program.
-        from jaxsmc.controllers.switching import with_switching
-
         if not isinstance(value, str):
             raise ValueError(f"discretization must be a name (explicit, implicit), got {value!r}")
         return sc.replace(gains=with_switching(sc.gains, discretization=value))
@@ -385,8 +464,6 @@ def check_read(sc: Scenario, keys=(), gains=None) -> None:
     ``gains.switching.observer`` under an explicit one), or a field of the gains file ``gains``
     (a ``TunedGains``) that holds a value other than the controller's default there (a sign law's
     file carries the default width, as the default gains do, for a later ``switching=tanh``)."""
-    from jaxsmc.controllers.switching import Switching, unread
-
     unused = unread(sc.gains)
     if not unused:
         return
@@ -396,7 +473,7 @@ def check_read(sc: Scenario, keys=(), gains=None) -> None:
         if targets and all(t in unused for t in targets):
             label = f"{key}={_value_text(keys[key])}" if isinstance(keys, dict) else key
             raise ValueError(f"setting {label} has no effect: {unused[targets[0]]}")
-    if gains is None or not hasattr(gains, "source"):
+    if not isinstance(gains, TunedGains):
         return
     default = sc.controller.default_gains(sc.task)
     for path, why in unused.items():
@@ -456,8 +533,6 @@ def settings(sc: Scenario) -> list[str]:
     ``sc``'s controller, into ``sc`` but for its gains: what a command must repeat to run ``sc``
     again (beside ``--gains FILE``); none for an unregistered name. Static settings inside the
     parameters (``fast_math``) are not listed."""
-    import jax
-
     nominal = registered(sc)
     if nominal is None:  # a scenario of the user's own: nothing to say it differs from
         return []

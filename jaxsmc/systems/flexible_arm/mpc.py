@@ -38,8 +38,6 @@ import jax.numpy as jnp
 from jax.scipy.linalg import expm
 
 from jaxsmc.controllers.compose import every
-from jaxsmc.controllers.flexarm import TASKS
-from jaxsmc.plants.flexible_arm import command, linear_model
 from jaxsmc.pytree import (
     check_choice,
     check_nonnegative,
@@ -49,6 +47,8 @@ from jaxsmc.pytree import (
     static_field,
 )
 from jaxsmc.sim.system import Controller
+from jaxsmc.systems.flexible_arm.controllers import TASKS
+from jaxsmc.systems.flexible_arm.plant import command, linear_model
 
 __all__ = [
     "MPCGains",

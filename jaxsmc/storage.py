@@ -19,7 +19,7 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["ResultsFolderError", "write_atomic", "folder_lock", "check_writable"]
+__all__ = ["ResultsFolderError", "write_atomic", "folder_lock", "check_writable", "not_utf8"]
 
 LOCK = ".lock"
 
@@ -137,3 +137,11 @@ def read_json(path, what: str) -> dict:
         return json.loads(Path(path).read_text())
     except (OSError, ValueError) as err:
         raise ResultsFolderError(f"{what} {path} is corrupted ({err}); use another --out") from err
+
+
+def not_utf8(err: UnicodeDecodeError) -> str:
+    """What a UnicodeDecodeError says of a file, in words after its name."""
+    return (
+        f"is not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset {err.start}); "
+        "save it as UTF-8"
+    )

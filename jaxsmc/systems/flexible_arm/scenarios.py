@@ -18,12 +18,11 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
-from jaxsmc.controllers.flexarm import ASMC, ASOSMC, SMC, SOSMC
-from jaxsmc.controllers.mpc import MPC
-from jaxsmc.plants.flexible_arm import PLANT, Params, RefParams, reference
-from jaxsmc.scenarios import register
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.systems.flexible_arm.controllers import ASMC, ASOSMC, SMC, SOSMC
+from jaxsmc.systems.flexible_arm.mpc import MPC
+from jaxsmc.systems.flexible_arm.plant import PLANT, Params, RefParams, reference
 
 __all__ = [
     "CONTROLLERS",
@@ -197,17 +196,3 @@ _DOC = {
 #: controllers' ``model`` stays nominal.
 DISPERSION = _dispersion()
 sample = DISPERSION  # sample(key, sc) -> sc, the registered sampler
-
-
-register(
-    "flexarm-regulation",
-    regulation,
-    sample,
-    "paper D: two-link flexible arm regulated from x(0) = (0.15, 0.1, 0, 0, 0.2, 0.15, 0, 0)",
-)
-register(
-    "flexarm-tracking",
-    tracking,
-    sample,
-    "paper D: two-link flexible arm tracking 0.2 sin(π t) rad on both drives",
-)

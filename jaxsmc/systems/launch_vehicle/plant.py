@@ -31,10 +31,21 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.plants.lv_disturbance import Disturbance
-from jaxsmc.plants.lv_disturbance import torque as disturbance_torque
-from jaxsmc.plants.lv_disturbance import torques as disturbance_torques
-from jaxsmc.plants.lv_engines import (
+from jaxsmc.pytree import (
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    check_shape,
+    pytree_dataclass,
+    static_field,
+)
+from jaxsmc.sim.fastmath import sincos
+from jaxsmc.sim.fusion import materialize
+from jaxsmc.sim.system import Plant
+from jaxsmc.systems.launch_vehicle.disturbance import Disturbance
+from jaxsmc.systems.launch_vehicle.disturbance import torque as disturbance_torque
+from jaxsmc.systems.launch_vehicle.disturbance import torques as disturbance_torques
+from jaxsmc.systems.launch_vehicle.engines import (
     ALLOCATION,
     ALLOCATION_PINV,
     BIAS,
@@ -58,17 +69,6 @@ from jaxsmc.plants.lv_engines import (
     loss,
     stuck,
 )
-from jaxsmc.pytree import (
-    check_finite,
-    check_nonnegative,
-    check_positive,
-    check_shape,
-    pytree_dataclass,
-    static_field,
-)
-from jaxsmc.sim.fastmath import sincos
-from jaxsmc.sim.fusion import materialize
-from jaxsmc.sim.system import Plant
 
 __all__ = [
     # engines and faults (re-exported from lv_engines)
@@ -139,7 +139,7 @@ class LVParams:
     ``jdot_gain`` κ of the −κJ̇ω term; ``faults`` the engines' fault schedule; ``onset_window``
     (s, (start, end) or None) where the Monte-Carlo dispersion places the onsets it draws (not used
     by the dynamics; None: [5 s, t_final − 10 s], shortened to [t_final/3, 2 t_final/3] when
-    t_final < 15 s, see ``jaxsmc.scenarios.launch_vehicle.onset_window``); ``limit_engines``
+    t_final < 15 s, see ``jaxsmc.systems.launch_vehicle.scenarios.onset_window``); ``limit_engines``
     (static) switches on the gimbal stop ``max_deflection`` and slew limit ``max_rate`` of every
     engine (when on: ±10°, 20°/s, typical of large gimballed engines); ``psi_limit``/``rate_bound``
     bound the valid state (Z is singular at ψ = 90°). ``fast_math`` (static, default True): in

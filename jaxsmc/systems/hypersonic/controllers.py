@@ -1,6 +1,6 @@
 """Paper B's attitude controllers for the hypersonic vehicle: FANNC, ANNC and an MRAC.
 
-All three are two-loop (backstepping) designs on the plant of ``jaxsmc.plants.hypersonic``: an
+All three are two-loop (backstepping) designs on the plant (``jaxsmc.systems.hypersonic.plant``): an
 inner (kinematic) loop turns the attitude error into a virtual rate command ω_v, an outer
 (dynamic) loop turns the rate error e_ω = ω − ω_v into deflections δ. Each cancels the terms it
 knows from its *nominal* ``model`` (A12 CF, g, f(ω), B̄ (CM0 + CM1 η + CM2 ω), B) and adapts the
@@ -57,7 +57,17 @@ import jax.numpy as jnp
 from jaxsmc.controllers import rbf
 from jaxsmc.controllers.switching import Switching, switch
 from jaxsmc.metrics.accumulator import safe_sqrt
-from jaxsmc.plants.hypersonic import (
+from jaxsmc.pytree import (
+    check_choice,
+    check_positive,
+    check_shape,
+    pytree_dataclass,
+    static_field,
+    structure_field,
+)
+from jaxsmc.sim.linalg import inv3, mtv, mv
+from jaxsmc.sim.system import Controller
+from jaxsmc.systems.hypersonic.plant import (
     a11,
     a11_inv,
     a12,
@@ -69,16 +79,6 @@ from jaxsmc.plants.hypersonic import (
     inertia_terms,
     trig,
 )
-from jaxsmc.pytree import (
-    check_choice,
-    check_positive,
-    check_shape,
-    pytree_dataclass,
-    static_field,
-    structure_field,
-)
-from jaxsmc.sim.linalg import inv3, mtv, mv
-from jaxsmc.sim.system import Controller
 
 __all__ = [
     "TASKS",

@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from jaxsmc.analysis.storage import write_atomic
+from jaxsmc.sim.scenario import Scenario
+from jaxsmc.storage import not_utf8, write_atomic
 
 __all__ = ["TunedGains", "save_gains", "load_gains", "apply_gains", "gains_to_json", "FORMAT"]
 
@@ -130,28 +131,14 @@ def _default(obj):
 
 
 def _template(record: dict, like, path):
-    """Default gains of the file's controller: the structure a file is read against."""
-    if like is not None:
-        if hasattr(like, "controller") and hasattr(like, "gains") and hasattr(like, "plant"):
-            return like.gains  # a Scenario (or a TunedGains)
-        return like
-    from jaxsmc import scenarios
-
-    name = record.get("scenario", "")
-    if name not in scenarios.names():
-        raise ValueError(
-            f"gains file {path} was made on scenario {name!r}, which is not registered; "
-            "read it with load_gains(path, like=<a Scenario or gains of its controller>)"
-        )
-    sc = scenarios.entry(name).factory()
-    table = dict(sc.controllers) or {sc.controller.name: sc.controller}
-    ctrl = table.get(record["controller"])
-    if ctrl is None:
-        raise ValueError(
-            f"gains file {path} is for controller {record['controller']!r}, which scenario "
-            f"{name!r} does not have (it has {', '.join(sorted(table))})"
-        )
-    return ctrl.default_gains(record.get("task") or sc.task)
+    """The structure a file is read against: ``like`` (a Scenario, a ``TunedGains``, a gains
+    object), or ``like(record, path)`` when it is a function (``js.load_gains`` passes the
+    registry's: the default gains of the file's scenario and controller)."""
+    if callable(like) and not isinstance(like, Scenario):
+        return like(record, path)
+    if isinstance(like, (Scenario, TunedGains)):
+        return like.gains
+    return like
 
 
 def _decode(template, value, where: str):
@@ -224,18 +211,12 @@ def _array(value, shape, where) -> np.ndarray:
     return arr
 
 
-def not_utf8(err: UnicodeDecodeError) -> str:
-    """What a UnicodeDecodeError says of a file, in words after its name."""
-    return (
-        f"is not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset {err.start}); "
-        "save it as UTF-8"
-    )
-
-
-def load_gains(path, like=None, any_task: bool = False) -> TunedGains:
-    """Read a gains file written by ``save_gains`` (or ``jaxsmc tune``); a ValueError naming the
-    file and the field for anything wrong with it. ``any_task``: allow them on a scenario or task
-    other than the file's (``--gains-any-task``; refused otherwise when applied)."""
+def load_gains(path, like, any_task: bool = False) -> TunedGains:
+    """Read a gains file written by ``save_gains`` (or ``jaxsmc tune``) on the structure of
+    ``like`` (see ``_template``; ``js.load_gains(path)`` finds it through the registry); a
+    ValueError naming the file and the field for anything wrong with it. ``any_task``: allow
+    them on a scenario or task other than the file's (``--gains-any-task``; refused otherwise
+    when applied)."""
     path = Path(path)
     try:
         record = json.loads(path.read_text())

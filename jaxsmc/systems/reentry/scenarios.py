@@ -2,7 +2,7 @@
 
 ``rlv-case1`` (r = 2, tf = 2 s) and ``rlv-case2`` (virtual control, r = 3, tf = 2 s; the paper
 also runs 5 and 10 s: ``--set gains.inner.tf=5``). Entry state of paper C §4.1, the shipped nominal
-trajectory (``jaxsmc.plants.reentry_trajectory``) to the TAEM interface, rotating Earth, ΔI = 10 %
+trajectory (``jaxsmc.systems.reentry.trajectory``) to the TAEM interface, rotating Earth, ΔI = 10 %
 I and the disturbance ΔD of eq. (47) on the plant; the controllers' ``model`` is the nominal
 vehicle. The controller is the cascade of the trajectory-regulation guidance (outer, every
 ``GUIDANCE_PERIOD`` s, command ramped linearly between updates) over the TV-HOSM attitude loop
@@ -30,17 +30,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmc.analysis.dispersion import Dispersion, Uncertain
-from jaxsmc.controllers import guidance as gd
-from jaxsmc.controllers import reentry_attitude as ra
 from jaxsmc.controllers.compose import CascadeGains, cascade
 from jaxsmc.metrics import ControlEffort, IntegralErrors, PeakError
 from jaxsmc.metrics.signals import SignalPeak, SignalSettling, Terminal
-from jaxsmc.plants import reentry as rv
-from jaxsmc.plants import reentry_trajectory as rt
-from jaxsmc.scenarios import register
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Plant
+from jaxsmc.systems.reentry import attitude as ra
+from jaxsmc.systems.reentry import guidance as gd
+from jaxsmc.systems.reentry import plant as rv
+from jaxsmc.systems.reentry import trajectory as rt
 
 __all__ = [
     "PLANT",
@@ -269,18 +268,3 @@ def _with_sensor_noise(sc: Scenario, v: dict) -> Scenario:
 
 
 DISPERSIONS = {name: _dispersion() for name in ("rlv-case1", "rlv-case2")}
-
-register(
-    "rlv-case1",
-    lambda: case("rlv-case1"),
-    DISPERSIONS["rlv-case1"],
-    "paper C case 1: RLV reentry to TAEM, guidance + TV-HOSM attitude (r = 2, tf = 2 s; "
-    f"{T_FINAL:g} s, 0.5 ms)",
-)
-register(
-    "rlv-case2",
-    lambda: case("rlv-case2"),
-    DISPERSIONS["rlv-case2"],
-    "paper C case 2: RLV reentry, TV-HOSM with virtual control (r = 3, tf = 2 s, "
-    f"settable: --set gains.inner.tf=5; {T_FINAL:g} s, 0.5 ms)",
-)

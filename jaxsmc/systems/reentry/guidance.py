@@ -1,6 +1,6 @@
 """Closed-loop reentry guidance by trajectory regulation (paper C §3.2, eq. (18)).
 
-Along the nominal trajectory x*(t), u*(t) = (α*, σ*) (``jaxsmc.plants.reentry_trajectory``), the
+Along the nominal trajectory x*(t), u*(t) = (α*, σ*) (``jaxsmc.systems.reentry.trajectory``), the
 translational error dynamics (eqs. (1)-(6)) are linearised, Δẋ = A(t) Δx + B(t) Δu (eq. (18)), and
 the guidance law is ``u = u* + K(t) Δx`` with Δx measured on the true state (not on eq. (18)).
 

@@ -46,9 +46,9 @@ import jax.numpy as jnp
 
 from jaxsmc.controllers import implicit
 from jaxsmc.controllers.switching import Switching, sig, switch
-from jaxsmc.plants.flexible_arm import b_coefficients
 from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass, static_field
 from jaxsmc.sim.system import Controller
+from jaxsmc.systems.flexible_arm.plant import b_coefficients
 
 __all__ = [
     "SMCGains",

@@ -2,7 +2,7 @@
 (48)-(50)), built from the generic pieces of ``jaxsmc.controllers.tvhosm``.
 
 The inner loop of the reentry cascade: its reference is the guidance command Θn = (αn, 0, σn)
-(``jaxsmc.controllers.guidance``), its output the body moments M (ft·lbf). Z = Θ − Θn; the
+(``jaxsmc.systems.reentry.guidance``), its output the body moments M (ft·lbf). Z = Θ − Θn; the
 controller-oriented model of eqs. (19)-(23) (translational and Earth-rate terms neglected, the
 paper's simplification [43]; what it drops acts as the Δf of Assumption 1):
 
@@ -33,9 +33,9 @@ import jax.numpy as jnp
 from jaxsmc.controllers import differentiator as dif
 from jaxsmc.controllers import tvhosm
 from jaxsmc.controllers.switching import Switching
-from jaxsmc.plants import reentry
 from jaxsmc.pytree import check_choice, check_positive, pytree_dataclass, static_field
 from jaxsmc.sim.system import Controller
+from jaxsmc.systems.reentry import plant as reentry
 
 __all__ = ["AttitudeGains", "AttitudeState", "default_gains", "CASE_TF", "ATTITUDE"]
 

@@ -33,8 +33,8 @@ import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
 from jaxsmc import paths
-from jaxsmc.pytree import check_choice
-from jaxsmc.sim.rollout import state_dtype
+from jaxsmc.pytree import check_choice, state_dtype
+from jaxsmc.storage import not_utf8
 
 __all__ = ["Uncertain", "Dispersion", "DISTRIBUTIONS", "MODES"]
 
@@ -892,8 +892,6 @@ def load_overrides(path) -> tuple[dict, dict]:
         with open(path, "rb") as f:
             data = tomllib.load(f)
     except UnicodeDecodeError as err:
-        from jaxsmc.analysis.gains_io import not_utf8
-
         raise ValueError(f"dispersion file {path} {not_utf8(err)}") from err
     except (OSError, tomllib.TOMLDecodeError) as err:
         raise ValueError(f"cannot read dispersion file {path}: {err}") from err

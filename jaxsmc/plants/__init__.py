@@ -1,1 +1,0 @@
-"""One module per plant of the four papers (and their data)."""
