@@ -6,9 +6,9 @@ two-link plant of paper D eqs. (11)-(12) with the matched current disturbance
 ``Params.fast_math`` says so, its default, else A sin(ωt + φ), as jaxsmc computes it), RK4 with
 the input held over the step, the adaptive super-twisting law eqs. (22)-(23) on the surfaces
 (27)-(30) with the estimates b̂ of eq. (38) advanced by explicit Euler
-(``jaxsmc.systems.flexible_arm.controllers``), the rectangle-rule metrics IAE, ISE, ITAE, ITSE and the peak |e|
-on e = (θ11 − x_d1, θ12, θ21 − x_d2, θ22), and a sample frozen when it leaves the valid set
-(|θ_i1| < 2π, |θ_i2| < π/2, finite).
+(``jaxsmc.systems.flexible_arm.controllers``), the rectangle-rule metrics IAE, ISE, ITAE, ITSE
+and the peak |e| on e = (θ11 − x_d1, θ12, θ21 − x_d2, θ22), and a sample frozen when it leaves the
+valid set (|θ_i1| < 2π, |θ_i2| < π/2, finite).
 
 ``run_loop`` (per-sample Python/NumPy loop), ``run_vectorized`` (NumPy across the samples, sample
 axis last) and ``run_numba`` (scalar kernel, ``prange`` over samples), as in ``reference_lv``.

@@ -1,8 +1,8 @@
 """The hypersonic-vehicle closed loop written three ways outside jaxsmc (paper B, FANNC).
 
 Same equations as ``hsv-case3`` with the ``fannc`` controller in jaxsmc, written here from the
-paper's equations (as ``jaxsmc.systems.hypersonic.plant`` and ``jaxsmc.systems.hypersonic.controllers`` state
-them), not by calling them:
+paper's equations (as ``jaxsmc.systems.hypersonic.plant`` and
+``jaxsmc.systems.hypersonic.controllers`` state them), not by calling them:
 
 - plant, eq. (7) with the relative structural uncertainty (Tables 2-3):
   η̇ = A11(η)(I + diag k_A11) ω + (I + diag k_A12) A12(η) (CF0 + CF1 η) + g(η) + d1(t),

@@ -2,11 +2,13 @@
 
 Same equations as ``lv-multi-fault`` with the ``adaptive-sta`` controller in jaxsmc:
 
-- plant: eqs. (2)-(4) of paper A (``jaxsmc.systems.launch_vehicle.plant.dynamics``) with J(t), the κJ̇ω
-  term, the paper's sinusoidal disturbance and, when the sample switches them on, sloshing and
-  aerodynamics (``lv_disturbance.torque``); RK4 with the input held over the step;
+- plant: eqs. (2)-(4) of paper A (``jaxsmc.systems.launch_vehicle.plant.dynamics``) with J(t),
+  the κJ̇ω term, the paper's sinusoidal disturbance and, when the sample switches them on,
+  sloshing and aerodynamics (``launch_vehicle.disturbance.torque``); RK4 with the input held
+  over the step;
 - engines: minimum-norm allocation δ_eng = A⁺ δ, per-engine faults ρ δ_eng + θ(t) (bias, loss,
-  lock-in-place, float; eq. (7)), δ_f = A δ_eng,f (``lv_engines.engine_step``, ideal actuators);
+  lock-in-place, float; eq. (7)), δ_f = A δ_eng,f
+  (``launch_vehicle.engines.engine_step``, ideal actuators);
 - controller: eq. (16) with the super-twisting term (15), the fuzzy basis (10) and the adaptive laws
   (18)-(20) advanced by explicit Euler (``jaxsmc.controllers.adaptive_sta``);
 - rollout: the controller and actuators every ``kc`` steps (ZOH), the rectangle-rule metrics IAE,

@@ -31,12 +31,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxsmc as js
-from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.cli import main
 from jaxsmc.controllers.switching import Switching, sig, switch
 from jaxsmc.metrics import Chattering, ControlEffort, IntegralErrors, PeakError, SettlingTime
 from jaxsmc.pytree import check_nonnegative, check_positive, pytree_dataclass
 from jaxsmc.scenarios import register
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Controller, Plant
 

@@ -22,9 +22,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import command, md_table, parse_args, period_axes, period_run, ratio, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
+from jaxsmc.reporting.plotting import new_figure, save  # noqa: E402
 from jaxsmc.systems.flexible_arm.controllers import ESTIMATED  # noqa: E402
 from jaxsmc.systems.flexible_arm.plant import b_coefficients  # noqa: E402
-from jaxsmc.reporting.plotting import new_figure, save  # noqa: E402
 
 TASKS = ("regulation", "tracking")
 CONTROLLERS = ("smc", "sosmc", "asmc", "mpc", "asosmc")

@@ -29,9 +29,9 @@ from _common import command, md_table, parse_args, period_axes, period_run, rati
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.metrics import Chattering, ControlEffort, IntegralErrors, PeakError  # noqa: E402
+from jaxsmc.reporting.plotting import new_figure, save  # noqa: E402
 from jaxsmc.systems import launch_vehicle as lv  # noqa: E402
 from jaxsmc.systems.launch_vehicle.engines import ENGINE_NAMES  # noqa: E402
-from jaxsmc.reporting.plotting import new_figure, save  # noqa: E402
 
 SCENARIOS = {"lv-multi-fault": (20.0, 40.0), "lv-timevarying-fault": (20.0,)}
 CLAIM = {"lv-multi-fault": 0.004, "lv-timevarying-fault": 0.003}

@@ -36,11 +36,11 @@ from _common import command, md_table, parse_args, write_json  # noqa: E402
 
 import jaxsmc as js  # noqa: E402
 from jaxsmc.controllers import tvhosm  # noqa: E402
-from jaxsmc.systems import reentry as rv  # noqa: E402
-from jaxsmc.systems.reentry import trajectory as rt  # noqa: E402
 from jaxsmc.reporting.plotting import new_figure, save  # noqa: E402
-from jaxsmc.systems.reentry import scenarios as rs  # noqa: E402
 from jaxsmc.sim.rollout import rollout  # noqa: E402
+from jaxsmc.systems import reentry as rv  # noqa: E402
+from jaxsmc.systems.reentry import scenarios as rs  # noqa: E402
+from jaxsmc.systems.reentry import trajectory as rt  # noqa: E402
 
 RUNS = (("case1", (2.0,)), ("case2", (2.0, 5.0, 10.0)))
 SMOKE_T = 12.0

@@ -45,7 +45,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGE_DATA = ROOT / "jaxsmc" / "plants" / "data" / "rlv_nominal.json"
+PACKAGE_DATA = ROOT / "jaxsmc" / "systems" / "reentry" / "data" / "rlv_nominal.json"
 DEG = math.pi / 180.0
 G0 = 32.174  # ft/s², standard gravity (load factor n = √(L²+D²)/(m g0); Betts's w/g0)
 

@@ -6,10 +6,10 @@ import pytest
 import toy
 
 import jaxsmc as js
-from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.analysis.sensitivity import sensitivity
 from jaxsmc.analysis.worstcase import worst_case
 from jaxsmc.pytree import pytree_dataclass
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Controller, Plant
 

@@ -204,8 +204,8 @@ def test_dispersion_entries_that_cannot_work_are_refused():
 def test_guide_tied_in_scale_mode_writes_the_same_factor():
     """docs/extending.md: with mode="scale", tied=("model.b",) on params.b gives each path its own
     nominal × the same factor, keeping their ratio, not their value."""
-    from jaxsmc.sim.dispersion import Dispersion, Uncertain
     from jaxsmc.sim.batch import sample
+    from jaxsmc.sim.dispersion import Dispersion, Uncertain
 
     disp = Dispersion(
         (Uncertain("params.b", "uniform", 0.8, 1.2, mode="scale", tied=("model.b",)),)
@@ -223,9 +223,9 @@ def test_guide_tied_in_scale_mode_writes_the_same_factor():
 def test_guide_finish_derives_a_parameter_from_the_drawn_ones():
     """docs/extending.md's finish(sc, values) -> sc: J = m l² follows every draw of m and l;
     dispersing J as well is refused (the hook overwrites it)."""
-    from jaxsmc.sim.dispersion import Dispersion, Uncertain
     from jaxsmc.pytree import pytree_dataclass
     from jaxsmc.sim.batch import sample
+    from jaxsmc.sim.dispersion import Dispersion, Uncertain
     from jaxsmc.sim.system import Plant
 
     @pytree_dataclass

@@ -14,16 +14,16 @@ import numpy as np
 import pytest
 
 from jaxsmc import scenarios
-from jaxsmc.systems.flexible_arm import plant as arm
-from jaxsmc.systems.hypersonic import plant as hsv
-from jaxsmc.systems.launch_vehicle import plant as lv
-from jaxsmc.systems.reentry import plant as reentry
 from jaxsmc.sim import batch
 from jaxsmc.sim.batch import run_batch
 from jaxsmc.sim.fastmath import EXACT_RANGE, MAX_ABS_ERROR, sincos
 from jaxsmc.sim.fusion import materialize
 from jaxsmc.sim.integrators import INTEGRATOR_FNS, stage_offsets, stage_times
 from jaxsmc.sim.rollout import _all_finite, rollout
+from jaxsmc.systems.flexible_arm import plant as arm
+from jaxsmc.systems.hypersonic import plant as hsv
+from jaxsmc.systems.launch_vehicle import plant as lv
+from jaxsmc.systems.reentry import plant as reentry
 
 KEY = jax.random.key(11)
 

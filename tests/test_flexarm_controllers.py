@@ -11,12 +11,12 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 import jaxsmc as js
-from jaxsmc.systems.flexible_arm import controllers as fc
-from jaxsmc.systems.flexible_arm import mpc as fm
 from jaxsmc.controllers.switching import Switching
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.systems.flexible_arm import plant as fa
 from jaxsmc.sim.rollout import rollout
+from jaxsmc.systems.flexible_arm import controllers as fc
+from jaxsmc.systems.flexible_arm import mpc as fm
+from jaxsmc.systems.flexible_arm import plant as fa
 
 NAMES = ("smc", "sosmc", "asmc", "asosmc", "mpc")
 TASKS = ("regulation", "tracking")

@@ -21,10 +21,10 @@ import pytest
 
 import jaxsmc as js
 from jaxsmc.analysis.gain_space import REASONS, gain_space
-from jaxsmc.gains import save_gains
-from jaxsmc.scenarios import load_gains
 from jaxsmc.analysis.surrogate import training_law
+from jaxsmc.gains import save_gains
 from jaxsmc.pytree import structure
+from jaxsmc.scenarios import load_gains
 
 # A user's plant: ẍ = u + d sin(3t), an LQR-like state feedback u = K·(e, ė) (negative entries)
 # plus a feed-forward gain ff (0 here) and a tanh reaching term whose tanh is the design, the

@@ -10,13 +10,13 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import jaxsmc as js
-from jaxsmc.systems.hypersonic import controllers as hc
 from jaxsmc.controllers.switching import KINDS, Switching
 from jaxsmc.metrics import IntegralErrors, PeakError
-from jaxsmc.systems.hypersonic import plant as hv
-from jaxsmc.systems.hypersonic import scenarios as scn
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.system import Controller
+from jaxsmc.systems.hypersonic import controllers as hc
+from jaxsmc.systems.hypersonic import plant as hv
+from jaxsmc.systems.hypersonic import scenarios as scn
 
 NAMES = ("hsv-case1", "hsv-case2", "hsv-case3")
 _ISE = (IntegralErrors(),)

@@ -15,9 +15,9 @@ import toy
 
 import jaxsmc as js
 from jaxsmc import scenarios
+from jaxsmc.pytree import InputWarning, pytree_dataclass, static_field
 from jaxsmc.sim.dispersion import Dispersion, Uncertain, apply_overrides, load_overrides
 from jaxsmc.systems.launch_vehicle import plant as lv
-from jaxsmc.pytree import InputWarning, pytree_dataclass, static_field
 
 ARM = "flexarm-regulation"
 

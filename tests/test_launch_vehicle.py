@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmc.systems.launch_vehicle import plant as lv
 from jaxsmc.sim.integrators import rk4
+from jaxsmc.systems.launch_vehicle import plant as lv
 
 RNG = np.random.default_rng(0)
 

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmc.systems.reentry import plant as reentry
 from jaxsmc.sim.linalg import cross, inv3, mtv, mv
+from jaxsmc.systems.reentry import plant as reentry
 
 
 def test_products_and_inverse_match_numpy():

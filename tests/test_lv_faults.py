@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.systems.launch_vehicle import plant as lv
-from jaxsmc.systems.launch_vehicle import scenarios as lvs
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.sim.system import Controller
+from jaxsmc.systems.launch_vehicle import plant as lv
+from jaxsmc.systems.launch_vehicle import scenarios as lvs
 
 
 def test_design_api_builds_a_schedule():
@@ -218,7 +218,6 @@ def test_scenario_override_routes_faults_to_the_plant():
 
 
 def test_registry_get_with_faults():
-    pytest.importorskip("jaxsmc.systems.flexible_arm.scenarios")  # the registry loads every plant's scenarios
     assert {"lv-multi-fault", "lv-timevarying-fault"} <= set(js.scenarios.names())
     faults = lv.FaultSchedule.of(lv.bias("booster4", deg=-3.0, onset=20.0))
     sc = js.scenarios.get("lv-multi-fault", faults=faults, t_final=45.0)

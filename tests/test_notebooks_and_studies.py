@@ -172,7 +172,7 @@ def test_study_refuses_bad_input_before_any_work(tmp_path, script, args, match):
     """One error line, exit code 2, and no output folder left behind (nor the shipped nominal
     rewritten from a smoke solve)."""
     out = tmp_path / "out"
-    nominal = (ROOT / "jaxsmc" / "plants" / "data" / "rlv_nominal.json").read_bytes()
+    nominal = (ROOT / "jaxsmc" / "systems" / "reentry" / "data" / "rlv_nominal.json").read_bytes()
     r = subprocess.run(
         [sys.executable, str(ROOT / "studies" / script), "--out", str(out), *args],
         capture_output=True,
@@ -182,7 +182,7 @@ def test_study_refuses_bad_input_before_any_work(tmp_path, script, args, match):
     assert r.returncode == 2, r.stderr[-3000:]
     assert match in r.stderr.strip().splitlines()[-1], r.stderr[-3000:]
     assert not out.exists()
-    assert (ROOT / "jaxsmc" / "plants" / "data" / "rlv_nominal.json").read_bytes() == nominal
+    assert (ROOT / "jaxsmc/systems/reentry/data/rlv_nominal.json").read_bytes() == nominal
 
 
 def test_flexarm_study_smoke(tmp_path):

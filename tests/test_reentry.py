@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from jaxsmc.systems.reentry import plant as rv
 from jaxsmc.sim.integrators import rk4
+from jaxsmc.systems.reentry import plant as rv
 
 DEG = math.pi / 180.0
 

@@ -16,8 +16,8 @@ import pytest
 
 import jaxsmc as js
 from jaxsmc.analysis.montecarlo import ResultsFolderError
-from jaxsmc.storage import folder_lock, write_atomic
 from jaxsmc.sim.keys import seed_key
+from jaxsmc.storage import folder_lock, write_atomic
 
 ARM = "flexarm-tracking"
 SHORT = ["--set", "t_final=0.2"]

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.analysis.montecarlo import MonteCarloResult
 from jaxsmc.reporting.report import categories, rank_eta, write_report
+from jaxsmc.sim.dispersion import Dispersion, Uncertain
 
 
 def test_rank_eta_bounds():

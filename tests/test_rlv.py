@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import jaxsmc as js
-from jaxsmc.systems.reentry import guidance as gd
 from jaxsmc.metrics import evaluate, streaming
 from jaxsmc.metrics.signals import SignalPeak, SignalSettling, Terminal
+from jaxsmc.systems.reentry import guidance as gd
 from jaxsmc.systems.reentry import plant as rv
 from jaxsmc.systems.reentry import scenarios as rs
 

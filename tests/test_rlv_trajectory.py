@@ -102,10 +102,11 @@ def _translational():
 
 
 def test_open_loop_integration_reaches_taem():
-    """Integrate the plant's eqs. (1)-(6) (jaxsmc.systems.reentry.plant.translational, x64) with SciPy's
-    adaptive DOP853 under the shipped α(t), σ(t) (Nominal.at): the end state is in the TAEM box.
-    An independent check of the collocation: neither the integrator nor the model code is the
-    solver's. (Until the JAX plant lands, the study's model evaluated with NumPy stands in.)"""
+    """Integrate the plant's eqs. (1)-(6) (jaxsmc.systems.reentry.plant.translational, x64) with
+    SciPy's adaptive DOP853 under the shipped α(t), σ(t) (Nominal.at): the end state is in the
+    TAEM box. An independent check of the collocation: neither the integrator nor the model code
+    is the solver's. (Until the JAX plant lands, the study's model evaluated with NumPy stands
+    in.)"""
     from scipy.integrate import solve_ivp
 
     reentry = _translational()

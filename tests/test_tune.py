@@ -20,10 +20,10 @@ import toy
 import jaxsmc as js
 from jaxsmc.analysis import tune as T
 from jaxsmc.analysis.gain_space import gain_space
-from jaxsmc.gains import save_gains
-from jaxsmc.scenarios import load_gains
 from jaxsmc.analysis.objectives import Objective, tune_objective
 from jaxsmc.analysis.tune_result import validate
+from jaxsmc.gains import save_gains
+from jaxsmc.scenarios import load_gains
 
 FD_CASES = [
     # scenario, controller, horizon (s), initial-state offset, switching width, base-gain changes,

@@ -67,7 +67,7 @@ def wheel_venv(tmp_path_factory):
 def test_wheel_contents_and_version(wheel_venv):
     wheel, venv, work, env = wheel_venv
     names = zipfile.ZipFile(wheel).namelist()
-    assert "jaxsmc/systems/reentry/data/rlv_nominal.json" in names  # the reentry's nominal trajectory
+    assert "jaxsmc/systems/reentry/data/rlv_nominal.json" in names  # the nominal trajectory
     assert not any(n.startswith(("tests/", "benchmarks/", "studies/")) for n in names)
     from jaxsmc import __version__
 

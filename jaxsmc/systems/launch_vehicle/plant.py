@@ -15,7 +15,7 @@ State ``x = [φ, ψ, γ, ωφ, ωψ, ωγ]``: roll, yaw, pitch Euler angles (rad
 - Control torque eq. (2): ``u = B δ_f``, ``B = −P diag(4R + 2r, 3(X_R − X_Z), 3(X_R − X_Z))``.
   The plant input is ``δ_f`` (rad), the equivalent deflection the engines actually produce; the
   actuator stage (``actuate``) turns the controller's command δ into it through the allocation and
-  the per-engine faults of ``lv_engines`` (eq. (7) per engine).
+  the per-engine faults of ``engines`` (eq. (7) per engine).
 - Error system eq. (9), used by the controllers (``tracking_terms``): ``x1 = Ω``, ``x2 = Z ω``,
   ``ẋ2 = f1 + f2 B δ_f + d``, ``f1 = Ż Z⁻¹ x2 + Z F(Z⁻¹ x2)``, ``f2 = Z J⁻¹``.
 
@@ -71,7 +71,7 @@ from jaxsmc.systems.launch_vehicle.engines import (
 )
 
 __all__ = [
-    # engines and faults (re-exported from lv_engines)
+    # engines and faults (re-exported from engines)
     "ENGINE_NAMES",
     "N_ENGINES",
     "Q",
@@ -320,7 +320,7 @@ def forcing(t, p: LVParams):
 
 def stage_forcing(t, offsets, p: LVParams):
     """``forcing(t + δ, p)`` for each δ of ``offsets`` (``Plant.stage_forcing``), to rounding: D's
-    harmonics by angle addition from t (``lv_disturbance.torques``); with ``fast_math`` off,
+    harmonics by angle addition from t (``disturbance.torques``); with ``fast_math`` off,
     ``forcing`` at each stage time."""
     if not p.fast_math:
         return tuple(forcing(t + o, p) for o in offsets)
