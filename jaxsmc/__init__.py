@@ -7,7 +7,7 @@ tr = js.simulate(sc)
 mc = js.monte_carlo(sc, n=1024, seed=0)
 """
 
-from jaxsmc import scenarios
+from jaxsmc import extend, scenarios
 from jaxsmc.analysis.compare import Comparison, compare
 from jaxsmc.analysis.montecarlo import MonteCarloResult, monte_carlo
 from jaxsmc.analysis.sensitivity import sensitivity
@@ -24,6 +24,7 @@ __all__ = [
     "__version__",
     "versions",
     "scenarios",
+    "extend",
     "Scenario",
     "simulate",
     "rollout",

@@ -32,13 +32,25 @@ import numpy as np
 
 import jaxsmc as js
 from jaxsmc.cli import main
-from jaxsmc.controllers.switching import Switching, sig, switch
-from jaxsmc.metrics import Chattering, ControlEffort, IntegralErrors, PeakError, SettlingTime
-from jaxsmc.pytree import check_nonnegative, check_positive, pytree_dataclass
-from jaxsmc.scenarios import register
-from jaxsmc.sim.dispersion import Dispersion, Uncertain
-from jaxsmc.sim.scenario import Scenario
-from jaxsmc.sim.system import Controller, Plant
+from jaxsmc.extend import (
+    Chattering,
+    ControlEffort,
+    Controller,
+    Dispersion,
+    IntegralErrors,
+    PeakError,
+    Plant,
+    Scenario,
+    SettlingTime,
+    Switching,
+    Uncertain,
+    check_nonnegative,
+    check_positive,
+    pytree_dataclass,
+    register,
+    sig,
+    switch,
+)
 
 js.use_cpu_cores()  # one XLA host device per core: before the first JAX computation
 

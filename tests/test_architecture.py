@@ -77,6 +77,50 @@ def test_no_import_circle_inside_the_package():
     assert _circles(_imports()) == []
 
 
+#: The floors of the house, bottom first (docs/architecture.md): a module imports its own floor
+#: or a lower one, never a higher one.
+FLOORS = (
+    ("version", "pytree", "paths", "cpu", "stats", "storage"),
+    ("metrics",),
+    ("sim",),
+    ("controllers",),
+    ("systems",),
+    ("gains", "scenarios"),
+    ("analysis",),
+    ("reporting",),
+    ("extend", "cli", "__main__", ""),
+)
+
+
+def _floor(module: str) -> int:
+    room = module.split(".")[1] if "." in module else ""
+    return next(i for i, rooms in enumerate(FLOORS) if room in rooms)
+
+
+def test_imports_run_down_the_floors():
+    up = sorted(
+        f"{a} (floor {_floor(a)}) imports {b} (floor {_floor(b)})"
+        for a, targets in _imports().items()
+        for b in targets
+        if _floor(b) > _floor(a)
+    )
+    assert up == []
+
+
+def test_every_room_has_a_floor_and_benchmarks_are_never_imported():
+    graph = _imports()
+    assert all(_floor(m) >= 0 for m in graph)  # StopIteration names a room without a floor
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = (
+                [a.name for a in node.names] if isinstance(node, ast.Import)
+                else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            )  # fmt: skip
+            assert not any(n.split(".")[0] in ("benchmarks", "studies", "tests") for n in names), (
+                path
+            )
+
+
 def test_the_circle_check_finds_a_circle():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert _circles(graph) == [["a", "b", "c"]]
