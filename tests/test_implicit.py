@@ -11,7 +11,6 @@ and on the command line; gradients and vmap through the implicit laws.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import digests
@@ -22,6 +21,7 @@ import pytest
 
 import jaxsmc as js
 from jaxsmc.controllers import implicit, smc, super_twisting
+from jaxsmc.controllers.error_system import ErrorSystem
 from jaxsmc.controllers.switching import Switching, switch, with_switching
 from jaxsmc.pytree import pytree_dataclass
 from jaxsmc.sim.rollout import log_interval
@@ -86,25 +86,11 @@ class _Dist:
     w: float = 2.0
 
 
-@dataclasses.dataclass(frozen=True)
-class _Terms:
-    """ẍ = u + d on three independent channels: e1 = x, e2 = ẋ, f1 = 0, G = 1."""
-
-    e1: jnp.ndarray
-    e2: jnp.ndarray
-
-    @property
-    def f1(self):
-        return jnp.zeros_like(self.e1)
-
-    ddx1d = f1
-
-    def g_inv(self, v):
-        return v
-
-
-def _terms(model, t, y, ref):
-    return _Terms(y[:3], y[3:])
+def _system(gains, model, state, t, y, ref):
+    """ẍ = u + d on three independent channels: s = c x + ẋ, ṡ = c ẋ + u (+ d), G = 1."""
+    c = gains.c
+    drift = c * y[3:]
+    return ErrorSystem(s=c * y[:3] + y[3:], drift=drift, input=lambda v: -drift - v)
 
 
 def _disturbance(t, p):
@@ -116,7 +102,7 @@ _PLANT = Plant(
     lambda t, x, u, p: jnp.concatenate([x[3:], u + _disturbance(t, p)]),
     lambda x, ref, p: x[:3],
 )
-_SMC, _STA = smc.make(_terms), super_twisting.make(_terms)
+_SMC, _STA = smc.make(_system), super_twisting.make(_system)
 #: Gains 1 : 10 : 100 on the three channels (all reject |d| ≤ 0.5, |ḋ| ≤ 1).
 _K = jnp.asarray([2.0, 20.0, 200.0])
 _ALPHA = jnp.asarray([4.0, 40.0, 400.0])

@@ -42,9 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmc.controllers import fuzzy, implicit
-from jaxsmc.controllers.smc import TASKS, default_switching, equivalent_term, sliding_surface
-from jaxsmc.controllers.super_twisting import reaching_law
-from jaxsmc.controllers.switching import Switching, switch
+from jaxsmc.controllers.smc import TASKS, default_switching
+from jaxsmc.controllers.super_twisting import reaching
+from jaxsmc.controllers.switching import Switching
 from jaxsmc.pytree import (
     check_choice,
     check_positive,
@@ -146,7 +146,7 @@ def make(terms_fn) -> Controller:
         zero = jnp.zeros((3,), y0.dtype)
         pred = None
         if gains.switching.discretization == "implicit":
-            pred = implicit.predictor_init(sliding_surface(gains.c, terms).astype(y0.dtype))
+            pred = implicit.predictor_init(terms.error_system(gains.c).s.astype(y0.dtype))
         return AdaptiveSTAState(
             nu=zero,
             p_hat=zero,
@@ -157,35 +157,31 @@ def make(terms_fn) -> Controller:
         )
 
     def surface(gains, model, state, t, y, ref):
-        return sliding_surface(gains.c, terms_fn(model, t, y, ref))
+        return terms_fn(model, t, y, ref).error_system(gains.c).s
 
     def step(gains, model, state, t, y, ref, dt):
         terms = terms_fn(model, t, y, ref)
-        s = sliding_surface(gains.c, terms)
+        es = terms.error_system(gains.c)
+        s = es.s
         basis = fuzzy.basis(
             fuzzy_input(terms, state.x2_dot) / gains.scale, gains.centres, gains.widths
         )
         ss = jnp.sum(basis * basis)
         z_hat = s * state.p_hat * ss
-        pred = state.predictor
-        if gains.switching.discretization == "implicit":
-            # The prediction s⁺ = s + dt (q + δ̂ + w) keeps the law's own damping q = −ẑ/2 − s/2;
-            # θ̂, d̂ cancel the fault and disturbance the controller believes in, and δ̂ is what
-            # that belief missed over the last periods (jaxsmc.controllers.implicit).
-            reaching, xi, pred = implicit.super_twisting_step(
-                s,
-                state.nu,
-                state.predictor,
-                gains.lam,
-                gains.alpha,
-                dt,
-                gains.switching,
-                -0.5 * z_hat - 0.5 * s,
-            )
-        else:
-            reaching = reaching_law(gains.lam, state.nu, s, gains.switching)
-            xi = switch(s, gains.switching)
-        v = reaching + equivalent_term(gains.c, terms) - 0.5 * z_hat - 0.5 * s - state.d_hat
+        # Implicit: the prediction s⁺ = s + dt (q + δ̂ + w) keeps the law's own damping
+        # q = −ẑ/2 − s/2; θ̂, d̂ cancel the fault and disturbance the controller believes in, and
+        # δ̂ is what that belief missed over the last periods (jaxsmc.controllers.implicit).
+        v_st, xi, pred = reaching(
+            s,
+            gains.lam,
+            state.nu,
+            state.predictor,
+            gains.alpha,
+            dt,
+            gains.switching,
+            -0.5 * z_hat - 0.5 * s,
+        )
+        v = -v_st - es.drift - 0.5 * z_hat - 0.5 * s - state.d_hat
         delta = terms.g_inv(v) - state.theta_hat
         new = AdaptiveSTAState(
             nu=state.nu - gains.alpha * xi * dt,

@@ -11,9 +11,10 @@ law with different default switching; either takes any switching.
 a fixed-step solve for tanh), the selection of Sgn at the next sample's predicted s
 (``jaxsmc.controllers.implicit.first_order``; docs/discretization.md).
 
-The controllers are plant-agnostic: ``make(terms_fn)`` binds them to a plant's error system,
-``terms_fn(model, t, y, ref)`` returning an object with ``e1``, ``e2``, ``f1``, ``ddx1d`` and
-``g_inv(v)`` (see ``jaxsmc.systems.launch_vehicle.plant.TrackingTerms``).
+The law is written once against the error system ṡ = F + G u (``jaxsmc.controllers.error_system``):
+``first_order(es, k, dt, switching)`` is the input of ṡ = −k sw(s). ``make(system)`` binds it to a
+plant, ``system(gains, model, state, t, y, ref)`` returning the ``ErrorSystem`` on the surface of
+the gains (paper A's: ``jaxsmc.systems.launch_vehicle.plant.error_system``).
 
 Default gains for task ``"launch-vehicle"`` (paper A gives none for these baselines):
 - c = 1 (paper A's surface);
@@ -36,8 +37,7 @@ from jaxsmc.sim.system import Controller
 
 __all__ = [
     "ClassicalSMCGains",
-    "sliding_surface",
-    "equivalent_term",
+    "first_order",
     "make",
     "make_bl",
     "default_gains",
@@ -85,14 +85,16 @@ class ClassicalSMCGains:
         return validate_channels(self, ("c", "k"))
 
 
-def sliding_surface(c, terms):
-    """s = c e1 + e2, eq. (14) of paper A."""
-    return c * terms.e1 + terms.e2
-
-
-def equivalent_term(c, terms):
-    """−c e2 − f1 + ẍ1d: the part of eq. (16) that cancels the nominal ṡ dynamics."""
-    return -c * terms.e2 - terms.f1 + terms.ddx1d
+def first_order(es, k, dt, switching: Switching):
+    """The input of the first-order law ṡ = −k sw(s) on the error system ``es`` (eq. (16) of
+    paper A with its reaching term; eqs. (15)-(16), (33) of paper D): sw(s) at the sample, held
+    (explicit), or the selection ξ of Sgn(s⁺) that puts the predicted s one period ahead on the
+    surface when |s| ≤ k dt (implicit, ``jaxsmc.controllers.implicit.first_order``)."""
+    if switching.discretization == "implicit":
+        xi = implicit.first_order(es.s, k, dt, switching)
+    else:
+        xi = switch(es.s, switching)
+    return es.input(k * xi)
 
 
 def default_gains(task: str = "launch-vehicle") -> ClassicalSMCGains:
@@ -112,22 +114,13 @@ def _init(gains, model, t0, y0, ref0):
     return ()
 
 
-def _make(name, defaults, description, terms_fn):
+def _make(name, defaults, description, system):
     def surface(gains, model, state, t, y, ref):
-        return sliding_surface(gains.c, terms_fn(model, t, y, ref))
+        return system(gains, model, state, t, y, ref).s
 
     def step(gains, model, state, t, y, ref, dt):
-        terms = terms_fn(model, t, y, ref)
-        s = sliding_surface(gains.c, terms)
-        if gains.switching.discretization == "implicit":
-            # ṡ = −k ξ on the nominal model: ξ puts the predicted s one period ahead on the
-            # surface when |s| ≤ k dt (the saturated sign beyond; jaxsmc.controllers.implicit).
-            v = equivalent_term(gains.c, terms) - gains.k * implicit.first_order(
-                s, gains.k, dt, gains.switching
-            )
-        else:
-            v = equivalent_term(gains.c, terms) - gains.k * switch(s, gains.switching)
-        return terms.g_inv(v), state
+        es = system(gains, model, state, t, y, ref)
+        return first_order(es, gains.k, dt, gains.switching), state
 
     return Controller(
         name=name,
@@ -140,16 +133,16 @@ def _make(name, defaults, description, terms_fn):
     )
 
 
-def make(terms_fn) -> Controller:
+def make(system) -> Controller:
     """Classical SMC ``smc``: ṡ = −k sign(s) (eqs. (9), (14); any ``gains.switching``)."""
-    return _make("smc", default_gains, "classical sliding mode, sign switching", terms_fn)
+    return _make("smc", default_gains, "classical sliding mode, sign switching", system)
 
 
-def make_bl(terms_fn) -> Controller:
+def make_bl(system) -> Controller:
     """Boundary-layer SMC ``smc-bl``: ṡ = −k sat(s/φ), the law of ``smc`` with sat switching."""
     return _make(
         "smc-bl",
         default_gains_bl,
         "sliding mode with a boundary layer, sat(s/phi)",
-        terms_fn,
+        system,
     )

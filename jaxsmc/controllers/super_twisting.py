@@ -13,7 +13,11 @@ r = s + dt (ν + δ̂), ξ = clip(r/(dt² α), −1, 1), √|s⁺| = y the root 
 (0 when |r| ≤ dt² α), the reaching term −λ y ξ + ν − α ξ dt and ν ← ν − α ξ dt; δ̂ is the
 perturbation of ṡ measured over the last periods (the reconstruction of x2 = ν + δ).
 
-Plant-agnostic: ``make(terms_fn)``, see ``jaxsmc.controllers.smc``.
+Written once against the error system ṡ = F + G u (``jaxsmc.controllers.error_system``):
+``reaching`` gives the reaching term and the selection that drives the integral, explicit or
+implicit, whatever the plant; ``make(system)`` binds the law to a plant (see
+``jaxsmc.controllers.smc``). A system keeps its integral as it likes (paper A's ν, paper D's
+z = ∫ sign(s) with ν = −k_i2 z) and advances it from the selection ξ.
 """
 
 from __future__ import annotations
@@ -23,18 +27,12 @@ from typing import Any
 import jax.numpy as jnp
 
 from jaxsmc.controllers import implicit
-from jaxsmc.controllers.smc import (
-    TASKS,
-    default_switching,
-    equivalent_term,
-    sliding_surface,
-    validate_channels,
-)
+from jaxsmc.controllers.smc import TASKS, default_switching, validate_channels
 from jaxsmc.controllers.switching import SIGN, Switching, sig, switch
 from jaxsmc.pytree import check_choice, pytree_dataclass
 from jaxsmc.sim.system import Controller
 
-__all__ = ["STAGains", "STAState", "reaching_law", "default_gains", "make"]
+__all__ = ["STAGains", "STAState", "reaching_law", "reaching", "default_gains", "make"]
 
 
 @pytree_dataclass
@@ -68,6 +66,22 @@ def reaching_law(lam, nu, s, switching: Switching = SIGN):
     return -lam * sig(s, 0.5, switching) + nu
 
 
+def reaching(s, lam, nu, predictor, alpha, dt, switching: Switching, drift=0.0):
+    """(v, ξ, predictor⁺) of the super-twisting law ṡ = −v, v = λ |s|^½ sw(s) − ν, ν̇ = −α sw(s)
+    (eq. (15) of paper A, eqs. (18)-(19) of paper D): the reaching term to apply over the period
+    and the selection ξ that advances the integral, ν⁺ = ν − α ξ dt.
+
+    Explicit: v and ξ = sw(s) at the sample (``predictor`` passes through, None). Implicit: the
+    closed-form backward-Euler law with the reconstruction of the perturbation
+    (``jaxsmc.controllers.implicit.super_twisting_step``; ``drift`` a known part of ṡ)."""
+    if switching.discretization == "implicit":
+        w, xi, pred = implicit.super_twisting_step(
+            s, nu, predictor, lam, alpha, dt, switching, drift
+        )
+        return -w, xi, pred
+    return lam * sig(s, 0.5, switching) - nu, switch(s, switching), predictor
+
+
 def default_gains(task: str = "launch-vehicle") -> STAGains:
     """Paper A §3's gains: c = 1, λ = 88, α = 5 on every channel."""
     check_choice("task", task, TASKS)
@@ -79,33 +93,27 @@ def default_gains(task: str = "launch-vehicle") -> STAGains:
     )
 
 
-def make(terms_fn) -> Controller:
-    """The super-twisting law (eqs. (14)-(16)) on a plant's error terms ``terms_fn``
-    (see ``jaxsmc.controllers.smc.make``)."""
+def make(system) -> Controller:
+    """The super-twisting law (eqs. (14)-(16)) on a plant's error system ``system(gains, model,
+    state, t, y, ref)`` (see ``jaxsmc.controllers.smc.make``)."""
 
     def init(gains, model, t0, y0, ref0):
-        nu = jnp.zeros((3,), y0.dtype)
+        s0 = system(gains, model, None, t0, y0, ref0).s
+        nu = jnp.zeros(s0.shape, y0.dtype)
         if gains.switching.discretization == "implicit":
-            s0 = sliding_surface(gains.c, terms_fn(model, t0, y0, ref0)).astype(y0.dtype)
-            return STAState(nu=nu, predictor=implicit.predictor_init(s0))
+            return STAState(nu=nu, predictor=implicit.predictor_init(s0.astype(y0.dtype)))
         return STAState(nu=nu)
 
     def surface(gains, model, state, t, y, ref):
-        return sliding_surface(gains.c, terms_fn(model, t, y, ref))
+        return system(gains, model, state, t, y, ref).s
 
     def step(gains, model, state, t, y, ref, dt):
-        terms = terms_fn(model, t, y, ref)
-        s = sliding_surface(gains.c, terms)
-        if gains.switching.discretization == "implicit":
-            w, xi, pred = implicit.super_twisting_step(
-                s, state.nu, state.predictor, gains.lam, gains.alpha, dt, gains.switching
-            )
-            v = equivalent_term(gains.c, terms) + w
-            nu = state.nu - gains.alpha * xi * dt  # ν⁺ = ν − α ξ dt, ξ ∈ Sgn(s⁺)
-            return terms.g_inv(v), STAState(nu=nu, predictor=pred)
-        v = equivalent_term(gains.c, terms) + reaching_law(gains.lam, state.nu, s, gains.switching)
-        nu = state.nu - gains.alpha * switch(s, gains.switching) * dt  # ν̇ = −α sign(s)
-        return terms.g_inv(v), STAState(nu=nu)
+        es = system(gains, model, state, t, y, ref)
+        v, xi, pred = reaching(
+            es.s, gains.lam, state.nu, state.predictor, gains.alpha, dt, gains.switching
+        )
+        nu = state.nu - gains.alpha * xi * dt  # ν⁺ = ν − α ξ dt
+        return es.input(v), STAState(nu=nu, predictor=pred)
 
     return Controller(
         name="sta",

@@ -44,8 +44,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxsmc.controllers import implicit
-from jaxsmc.controllers.switching import Switching, sig, switch
+from jaxsmc.controllers import implicit, smc, super_twisting
+from jaxsmc.controllers.error_system import ErrorSystem
+from jaxsmc.controllers.switching import Switching
 from jaxsmc.pytree import check_choice, check_positive, check_shape, pytree_dataclass, static_field
 from jaxsmc.sim.system import Controller
 from jaxsmc.systems.flexible_arm.plant import b_coefficients
@@ -63,6 +64,7 @@ __all__ = [
     "ESTIMATED",
     "TASKS",
     "sliding_terms",
+    "error_system",
 ]
 
 TASKS = ("regulation", "tracking")
@@ -277,28 +279,22 @@ def sliding_terms(g, b, y, ref):
     return s, jnp.stack([f1, f2]), p
 
 
-def _super_twisting(k_sqrt, k_int, s, z, switching):
-    """Reaching term of eqs. (18)-(19): k_i1 |s|^½ sign(s) + k_i2 ∫ sign(s) dτ (z = the integral),
-    sign as ``switching``."""
-    return k_sqrt * sig(s, 0.5, switching) + k_int * z
+def error_system(g, b, y, ref) -> ErrorSystem:
+    """ṡ = F + G u of eq. (31) for the generic laws (``jaxsmc.controllers.error_system``):
+    s = (s11, s12), F = (f1, f2), G = diag(p1, p2); ``b`` nominal or with estimates b̂."""
+    s, f, p = sliding_terms(g, b, y, ref)
+    return ErrorSystem(s=s, drift=f, input=lambda v: -(f + v) / p)
 
 
-def _twisting_step(k_sqrt, k_int, s, state, dt, switching):
-    """(v, z⁺, predictor⁺) of the super-twisting laws: ṡ = −v, v = k_i1 |s|^½ sign(s) + k_i2 z,
-    ż = sign(s).
-
-    Explicit: v from s_k and z_k, z⁺ = z + dt sw(s_k) (eqs. (18)-(19)). Implicit: the closed-form
-    backward-Euler law (``jaxsmc.controllers.implicit.super_twisting_step`` with λ = k_i1,
-    α = k_i2, ν = −k_i2 z): v = k_i1 |s⁺|^½ ξ + k_i2 z⁺, z⁺ = z + dt ξ, ξ ∈ Sgn(s⁺).
-    """
-    z = state.z
-    if switching.discretization == "implicit":
-        w, xi, pred = implicit.super_twisting_step(
-            s, -k_int * z, state.predictor, k_sqrt, k_int, dt, switching
-        )
-        return -w, z + dt * xi, pred
-    v = _super_twisting(k_sqrt, k_int, s, z, switching)
-    return v, z + dt * switch(s, switching), state.predictor
+def _twisting(g, es, state, dt):
+    """(u, z⁺, predictor⁺) of the super-twisting laws (eqs. (17)-(19), (22)-(23)): the generic
+    law (``jaxsmc.controllers.super_twisting.reaching``) with λ = k_i1, α = k_i2 and the integral
+    kept as z = ∫ sign(s) dτ, ν = −k_i2 z (sign as ``g.switching``)."""
+    k_sqrt, k_int = jnp.stack([g.k11, g.k21]), jnp.stack([g.k12, g.k22])
+    v, xi, pred = super_twisting.reaching(
+        es.s, k_sqrt, -(k_int * state.z), state.predictor, k_int, dt, g.switching
+    )
+    return es.input(v), state.z + dt * xi, pred
 
 
 def _predictor_init(g, b, y0, ref0):
@@ -343,19 +339,10 @@ def _smc_init(g, model, t0, y0, ref0):
     return FlexState()
 
 
-def _first_order(s, k, dt, sw):
-    """sign(s) of the first-order laws: sw(s_k) (explicit) or the implicit selection ξ of
-    Sgn(s⁺) for ṡ = −k ξ (``jaxsmc.controllers.implicit.first_order``)."""
-    if sw.discretization == "implicit":
-        return implicit.first_order(s, k, dt, sw)
-    return switch(s, sw)
-
-
 def _smc_step(g, model, state, t, y, ref, dt):
     """Eqs. (15)-(16) (regulation) / (33) (tracking): u_i = −(f_i + k_i sign(s_i))/p_i."""
-    s, f, p = sliding_terms(g, b_coefficients(model), y, ref)
-    k = jnp.stack([g.k1, g.k2])
-    return -(f + k * _first_order(s, k, dt, g.switching)) / p, state
+    es = error_system(g, b_coefficients(model), y, ref)
+    return smc.first_order(es, jnp.stack([g.k1, g.k2]), dt, g.switching), state
 
 
 def _smc_surface(g, model, state, t, y, ref):
@@ -370,11 +357,8 @@ def _sosmc_init(g, model, t0, y0, ref0):
 
 def _sosmc_step(g, model, state, t, y, ref, dt):
     """Eqs. (17)-(19): u_i = −(f_i + k_i1 |s_i|^½ sign(s_i) + k_i2 ∫ sign(s_i))/p_i."""
-    s, f, p = sliding_terms(g, b_coefficients(model), y, ref)
-    v, z, pred = _twisting_step(
-        jnp.stack([g.k11, g.k21]), jnp.stack([g.k12, g.k22]), s, state, dt, g.switching
-    )
-    return -(f + v) / p, FlexState(z=z, predictor=pred)
+    u, z, pred = _twisting(g, error_system(g, b_coefficients(model), y, ref), state, dt)
+    return u, FlexState(z=z, predictor=pred)
 
 
 # --- ASMC -----------------------------------------------------------------------------------------
@@ -384,10 +368,9 @@ def _asmc_init(g, model, t0, y0, ref0):
 
 def _asmc_step(g, model, state, t, y, ref, dt):
     """Eqs. (20)-(21) / (37) with the estimates b̂ of eq. (38): u_i = −(f̂_i + k_i sign(s_i))/p_i."""
-    s, f, p = sliding_terms(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
-    k = jnp.stack([g.k1, g.k2])
-    u = -(f + k * _first_order(s, k, dt, g.switching)) / p
-    return u, FlexState(bhat=state.bhat + dt * _adaptation(g, s, y))
+    es = error_system(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
+    u = smc.first_order(es, jnp.stack([g.k1, g.k2]), dt, g.switching)
+    return u, FlexState(bhat=state.bhat + dt * _adaptation(g, es.s, y))
 
 
 def _adaptive_surface(g, model, state, t, y, ref):
@@ -404,12 +387,9 @@ def _asosmc_init(g, model, t0, y0, ref0):
 
 def _asosmc_step(g, model, state, t, y, ref, dt):
     """Eqs. (22)-(23) with eq. (38): u_i = −(f̂_i + k_i1 |s_i|^½ sign(s_i) + k_i2 ∫sign(s_i))/p_i."""
-    s, f, p = sliding_terms(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
-    v, z, pred = _twisting_step(
-        jnp.stack([g.k11, g.k21]), jnp.stack([g.k12, g.k22]), s, state, dt, g.switching
-    )
-    new = FlexState(z=z, bhat=state.bhat + dt * _adaptation(g, s, y), predictor=pred)
-    return -(f + v) / p, new
+    es = error_system(g, _with_estimates(b_coefficients(model), state.bhat), y, ref)
+    u, z, pred = _twisting(g, es, state, dt)
+    return u, FlexState(z=z, bhat=state.bhat + dt * _adaptation(g, es.s, y), predictor=pred)
 
 
 SMC = Controller(

@@ -31,6 +31,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsmc.controllers.error_system import ErrorSystem
 from jaxsmc.pytree import (
     check_finite,
     check_nonnegative,
@@ -119,6 +120,7 @@ __all__ = [
     "reference",
     "TrackingTerms",
     "tracking_terms",
+    "error_system",
 ]
 
 STATE_NAMES = ("phi", "psi", "gamma", "omega_phi", "omega_psi", "omega_gamma")
@@ -458,6 +460,14 @@ class TrackingTerms:
     def g_t(self, v):
         return self.beta * _zt_apply(self.trig, v)
 
+    def error_system(self, c) -> ErrorSystem:
+        """ṡ = F + G δ on the surface s = c e1 + e2 of eq. (14): F = c e2 + f1 − ẍ1d (eq. (9)),
+        G = f2 B inverted by ``g_inv``."""
+        drift = c * self.e2 + self.f1 - self.ddx1d
+        return ErrorSystem(
+            s=c * self.e1 + self.e2, drift=drift, input=lambda v: self.g_inv(-drift - v)
+        )
+
 
 def tracking_terms(model: LVParams, t, y, ref: Reference) -> TrackingTerms:
     """Eq. (6)/(9) terms at the measured state ``y`` = x; ω = Z⁻¹ x2 is measured directly."""
@@ -477,3 +487,9 @@ def tracking_terms(model: LVParams, t, y, ref: Reference) -> TrackingTerms:
         trig=trig,
         beta=control_effectiveness(model) / j,
     )
+
+
+def error_system(gains, model: LVParams, state, t, y, ref: Reference) -> ErrorSystem:
+    """The error system a generic law acts on (``jaxsmc.controllers.error_system``): eq. (9) at
+    the measured state on the surface of ``gains.c``."""
+    return tracking_terms(model, t, y, ref).error_system(gains.c)

@@ -47,9 +47,9 @@ SUCCESS_DEG = 0.5
 
 CONTROLLERS = (
     ("adaptive-sta", adaptive_sta.make(lv.tracking_terms)),
-    ("sta", super_twisting.make(lv.tracking_terms)),
-    ("smc", smc.make(lv.tracking_terms)),
-    ("smc-bl", smc.make_bl(lv.tracking_terms)),
+    ("sta", super_twisting.make(lv.error_system)),
+    ("smc", smc.make(lv.error_system)),
+    ("smc-bl", smc.make_bl(lv.error_system)),
 )
 
 
