@@ -68,8 +68,8 @@ SECOND_CASES = {
 #: The longest modules, started first so that the two workers end together (a long test handed
 #: out last runs alone). Order only: every test is independent of the others.
 LONGEST_FIRST = (
-    "test_notebooks_and_studies.py", "test_bench.py", "test_wheel.py", "test_tune.py",
-    "test_reliability.py", "test_gradients.py",
+    "test_notebooks_and_studies.py", "test_bench.py", "test_architecture.py", "test_wheel.py",
+    "test_tune.py", "test_reliability.py", "test_gradients.py",
 )  # fmt: skip
 
 
