@@ -94,3 +94,34 @@ def test_robustness_doc_lists_every_preset_entry():
             continue
         for path in preset.names:
             assert f"| {path}" in doc, f"{path} of {name} missing from docs/robustness.md"
+
+
+def test_a_sampler_function_is_wrapped_once_and_anything_else_refused():
+    from jaxsmc.analysis.montecarlo import _sampler_id, study
+    from jaxsmc.sim.batch import run_batch
+    from jaxsmc.sim.dispersion import FunctionSampler, as_sampler
+    from jaxsmc.sim.keys import seed_key
+
+    wrapped = as_sampler(toy.sampler)
+    assert isinstance(wrapped, FunctionSampler) and wrapped.fn is toy.sampler
+    assert as_sampler(wrapped) is wrapped
+    disp = Dispersion((Uncertain("params.m", low=0.5, high=1.5),))
+    assert as_sampler(disp) is disp
+    # equal wrappers of one function: one jit cache entry, one fingerprint as the bare function
+    assert FunctionSampler(toy.sampler) == wrapped and hash(FunctionSampler(toy.sampler)) == hash(
+        wrapped
+    )
+    assert _sampler_id(wrapped) == "toy.sampler"
+    assert wrapped.entries == () and wrapped.finish is None and wrapped.validate(None) == []
+    sc = toy.scenario(t_final=0.05)
+    a, _ = run_batch(sc, toy.sampler, seed_key(0), np.arange(3))
+    b, _ = run_batch(sc, wrapped, seed_key(0), np.arange(3))
+    np.testing.assert_array_equal(a.metrics["iae"], b.metrics["iae"])
+    assert study(sc, toy.sampler, 3, 0, 3, None, program=False) == study(
+        sc, wrapped, 3, 0, 3, None, program=False
+    )
+    for bad in (3, "toy", None, Dispersion):
+        with pytest.raises(ValueError, match="a sampler must be a Dispersion or a function"):
+            as_sampler(bad)
+    with pytest.raises(ValueError, match="FunctionSampler needs a function"):
+        FunctionSampler(disp)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 from jaxsmc.analysis.montecarlo import _differences, check_run_size, monte_carlo, prepare, study
+from jaxsmc.sim.dispersion import as_sampler
 from jaxsmc.sim.keys import check_seed
 from jaxsmc.stats import paired_difference, paired_proportion_difference
 
@@ -120,7 +121,7 @@ def compare(
     check_run_size(n, kwargs.get("chunk_size"))
     check_seed(seed)
     sampler = kwargs.pop("sampler", None)
-    sampler = sampler if sampler is not None else registry.sampler(sc.name)
+    sampler = as_sampler(sampler if sampler is not None else registry.sampler(sc.name))
     for s in runs.values():
         prepare(s, sampler)
     common = {c: _samples_seen(s, sampler, n, seed) for c, s in runs.items()}

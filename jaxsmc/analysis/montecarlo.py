@@ -20,6 +20,7 @@ import numpy as np
 
 from jaxsmc.sim import progress
 from jaxsmc.sim.batch import count_blocks, run_batch
+from jaxsmc.sim.dispersion import Dispersion, FunctionSampler, as_sampler
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.stats import describe, wilson_interval
@@ -299,7 +300,8 @@ def _sources(sc: Scenario, sampler) -> dict:
     reference, metrics, sampler, the parameter and gain types)."""
     parts = [getattr(sc.plant, f.name) for f in dataclasses.fields(sc.plant)]
     parts += [getattr(sc.controller, f.name) for f in dataclasses.fields(sc.controller)]
-    parts += [sc.reference, sampler, getattr(sampler, "finish", None), *sc.metric_set]
+    code = sampler.fn if isinstance(sampler, FunctionSampler) else sampler
+    parts += [sc.reference, code, sampler.finish, *sc.metric_set]
     parts += [type(getattr(sc, f)) for f in ("params", "model", "gains", "ref_params")]
     names = {getattr(getattr(p, "func", p), "__module__", None) for p in parts if callable(p)}
     names |= {type(m).__module__ for m in sc.metric_set}
@@ -331,6 +333,7 @@ def study(
     metrics and sampler as lowered, so an edited function, a closure's value or another platform
     changes it), with the digests of its source files to name which changed.
     """
+    sampler = as_sampler(sampler)
     record = {
         "versions": versions(),
         "scenario": sc.name,
@@ -424,13 +427,13 @@ def _qualname(fn) -> str:
 
 def _sampler_id(sampler) -> str:
     """A process-independent description of a sampler (no object addresses)."""
-    if hasattr(sampler, "entries"):
+    if isinstance(sampler, Dispersion):
         entries = [dataclasses.asdict(e) for e in sampler.entries]
         return json.dumps(
             [entries, sampler.correlation, _qualname(sampler.finish) if sampler.finish else None],
             default=str,
         )
-    return _qualname(sampler)
+    return _qualname(sampler.fn)
 
 
 def _within_chunk(bar, sc, idx, devices):
@@ -474,8 +477,8 @@ def prepare(sc: Scenario, sampler) -> list[str]:
     then that every setting made on a registered scenario reaches the samples (a setting the
     dispersion replaces is refused: it would not run). Returns the dispersion's warnings."""
     sc.validate()
-    check = getattr(sampler, "validate", None)
-    warnings = list(check(sc) or []) if callable(check) else []
+    sampler = as_sampler(sampler)
+    warnings = list(sampler.validate(sc) or [])
     from jaxsmc import scenarios
 
     nominal = scenarios.registered(sc)
@@ -498,14 +501,14 @@ def _replaced_by(sampler, at: str) -> str:
     """What replaces the setting at path ``at``, in words."""
     entries = [
         e
-        for e in getattr(sampler, "entries", ())
+        for e in sampler.entries
         for p in (e.path, *e.tied)
         if at == p or at.startswith(p + "[") or at.startswith(p + ".")
     ]
     if entries:
         e = entries[0]
         return f"because its entry {e.path} ({e.describe()}, mode {e.mode!r}) draws it"
-    if getattr(sampler, "finish", None) is not None:
+    if sampler.finish is not None:
         virtual = [e.path for e in sampler.entries if e.virtual]
         made = f" from its entries {', '.join(virtual[:4])}" if virtual else ""
         return f"because the dispersion's finish hook builds it{made}"
@@ -549,7 +552,7 @@ def monte_carlo(
         )
     n, chunk_size = check_run_size(n, chunk_size)
     seed = check_seed(seed)
-    sampler = sampler if sampler is not None else scenarios.sampler(sc.name)
+    sampler = as_sampler(sampler if sampler is not None else scenarios.sampler(sc.name))
     warnings = prepare(sc, sampler)
     n_proc, proc = jax.process_count(), jax.process_index()
     if n_proc > 1 and out is None:

@@ -26,10 +26,10 @@ import numpy as np
 
 from jaxsmc.analysis.montecarlo import prepare
 from jaxsmc.analysis.objectives import objective
-from jaxsmc.sim.batch import sample, sample_values
+from jaxsmc.sim.batch import sample_values
 from jaxsmc.sim.dispersion import Dispersion
 from jaxsmc.sim.keys import seed_key
-from jaxsmc.sim.rollout import rollout
+from jaxsmc.sim.limit_state import limit_state
 from jaxsmc.stats import spearman
 
 __all__ = ["sensitivity", "SensitivityResult", "entry_std"]
@@ -128,9 +128,7 @@ class SensitivityResult:
 def _value_and_grads(sc, dispersion, obj, key, indices, metrics):
     def one(i):
         def f(values):  # the Monte-Carlo sample i, with its input values free
-            s, _ = sample(sc, dispersion, key, i, values)
-            res = rollout(s, metrics=metrics)
-            return obj(res.metrics), res.fail_step
+            return limit_state(sc, dispersion, key, i, obj, values=values, metrics=metrics)
 
         v = sample_values(sc, dispersion, key, i)
         (m, fail), g = jax.value_and_grad(f, has_aux=True)(v)
@@ -151,7 +149,8 @@ def sensitivity(
     """Gradient and rank-correlation sensitivity of ``metric`` to every entry of ``dispersion``.
 
     The samples are those of ``monte_carlo(sc, n, seed, sampler=dispersion)``: the same path
-    (``jaxsmc.sim.batch.sample``), inputs and sensor noise. Diverged samples are counted
+    (``jaxsmc.sim.limit_state`` in physical values, over ``jaxsmc.sim.batch.sample``), inputs and
+    sensor noise. Diverged samples are counted
     (``failed``) and left out of every index; their ``metric`` holds the objective's failure
     penalty, so that nothing downstream can read a failure as a good value. A sample that ran but
     whose gradient overflowed (``overflowed``) keeps its metric and is left out of the gradient

@@ -12,8 +12,9 @@ smooth surrogate in ``jaxsmc.analysis.surrogate``, the CMA-ES baseline in
 ``jaxsmc.analysis.baselines``, the result and its judging on the validation samples in
 ``jaxsmc.analysis.tune_result``, the bootstrap in ``jaxsmc.stats``.
 
-Samples. Every sample is a Monte-Carlo sample of ``seed``, drawn through the one per-sample path
-(``jaxsmc.sim.batch.sample``): validation = samples ``[0, n_val)`` (exactly what
+Samples. Every sample is a Monte-Carlo sample of ``seed``, evaluated through the one per-sample
+limit state (``jaxsmc.sim.limit_state``, the gains its own argument, over the per-sample path
+``jaxsmc.sim.batch.sample``): validation = samples ``[0, n_val)`` (exactly what
 ``jaxsmc montecarlo NAME --gains FILE --samples n_val --seed seed`` runs), training =
 ``[n_val, n_val + n_train)``. With ``fresh=True`` step k trains on
 ``[n_val + k·n_train, n_val + (k+1)·n_train)`` instead, never on a validation sample either.
@@ -116,9 +117,9 @@ from jaxsmc.analysis.surrogate import (
 )
 from jaxsmc.analysis.tune_result import FORMAT, TuneResult, held_out, jsonable, validate
 from jaxsmc.pytree import state_dtype
-from jaxsmc.sim.batch import sample
+from jaxsmc.sim.dispersion import as_sampler
 from jaxsmc.sim.keys import check_seed, seed_key
-from jaxsmc.sim.rollout import rollout
+from jaxsmc.sim.limit_state import limit_state
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.storage import (
     LOCK,
@@ -152,10 +153,19 @@ MAX_HALVINGS = 6
 
 # -- per-sample values and gradients ------------------------------------------------------------
 def _sample_value(sc, sampler, key, obj, space, metrics, surrogate, theta, base, eps, scales, i):
-    s = sc.replace(gains=gains_at(space, surrogate, theta, base, eps))
-    s, _ = sample(s, sampler, key, i)
-    res = rollout(s, metrics=metrics)
-    return obj.per_sample(res.metrics, scales), (res.fail_step, obj.term_values(res.metrics))
+    """(value, (fail_step, terms)) of sample i under the gains at θ: the limit state with the
+    tuning objective's per-sample value and its terms."""
+    gains = gains_at(space, surrogate, theta, base, eps)
+    (v, terms), fail = limit_state(
+        sc,
+        sampler,
+        key,
+        i,
+        lambda m: (obj.per_sample(m, scales), obj.term_values(m)),
+        gains=gains,
+        metrics=metrics,
+    )
+    return v, (fail, terms)
 
 
 _STATIC = ("sampler", "obj", "space", "metrics", "surrogate")
@@ -346,7 +356,7 @@ def tune(
         raise ValueError(f"baseline_sigma must be > 0, got {baseline_sigma!r}")
     if baseline_rollouts is not None:
         baseline_rollouts = _check_int("baseline_rollouts", baseline_rollouts, 2 * n_train)
-    sampler = sampler if sampler is not None else registry.sampler(sc.name)
+    sampler = as_sampler(sampler if sampler is not None else registry.sampler(sc.name))
     prepare(sc, sampler)
     space = gain_space(sc.gains, frozen=frozen, bounds=bounds)
     _check_terms(sc, sampler, obj, metrics)
@@ -458,8 +468,7 @@ def _check_terms(sc, sampler, obj, metrics) -> None:
     core = sc.core()
 
     def one():
-        s, _ = sample(core, sampler, seed_key(0), 0)
-        return obj.term_values(rollout(s, metrics=metrics).metrics)
+        return limit_state(core, sampler, seed_key(0), 0, obj.term_values, metrics=metrics)[0]
 
     try:
         jax.eval_shape(one)

@@ -4,12 +4,13 @@ search at the same number of rollouts.
 The search runs in the unit coordinates u ∈ [0, 1]^d of the ``Dispersion`` (the box of its bounded
 laws; a normal law's u maps through Φ⁻¹ and is kept within [1e-4, 1 − 1e-4], i.e. ±3.7σ). The
 starts are the Monte-Carlo samples 0 … S−1 of the same seed and the random search is samples
-S … S+R−1, all through the one per-sample path (``jaxsmc.sim.batch.sample``: inputs and sensor
-noise), so every number here is a sample a ``monte_carlo`` run also sees. Discrete entries stay at
-each start's draw. Each start takes ``steps`` Adam steps on −m(u), projecting u back onto the box
-after every step; every gradient evaluation counts as one rollout for the comparison (a reverse
-pass costs about 2-3 forward passes, so the comparison favours random search). A diverged sample is
-the worst case there is: its value is +inf (reported as "diverged").
+S … S+R−1, all through the one per-sample limit state (``jaxsmc.sim.limit_state`` in unit
+coordinates, over ``jaxsmc.sim.batch.sample``: inputs and sensor noise), so every number here is a
+sample a ``monte_carlo`` run also sees. Discrete entries stay at each start's draw. Each start
+takes ``steps`` Adam steps on −m(u), projecting u back onto the box after every step; every
+gradient evaluation counts as one rollout for the comparison (a reverse pass costs about 2-3
+forward passes, so the comparison favours random search). A diverged sample is the worst case
+there is: its value is +inf (reported as "diverged").
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ import optax
 from jaxsmc.analysis.montecarlo import prepare
 from jaxsmc.analysis.objectives import objective
 from jaxsmc.pytree import state_dtype
-from jaxsmc.sim.batch import sample
+from jaxsmc.sim.batch import sample, sample_unit
 from jaxsmc.sim.dispersion import Dispersion
 from jaxsmc.sim.keys import seed_key
-from jaxsmc.sim.rollout import rollout
+from jaxsmc.sim.limit_state import limit_state
 
 __all__ = ["worst_case", "WorstCaseResult"]
 
@@ -67,17 +68,17 @@ def _nan_low(v):
 _ADAM = optax.inject_hyperparams(optax.adam)(learning_rate=1.0)
 
 
-def _values_at(dispersion, u, u0, mask):
-    """Input values at unit point u, discrete entries held at the start's draw u0."""
-    return dispersion.values(jnp.where(mask, u, u0))
+def _value_at(sc, dispersion, obj, key, i, u, u0, mask, metrics):
+    """(objective, fail_step) of sample i at unit point u, discrete entries held at the start's
+    draw u0: the limit state in unit coordinates."""
+    return limit_state(sc, dispersion, key, i, obj, unit=jnp.where(mask, u, u0), metrics=metrics)
 
 
 @partial(jax.jit, static_argnames=("dispersion", "obj", "metrics"))
 def _ascent_step(sc, dispersion, obj, key, indices, u, u0, opt_state, mask, metrics):
     def neg(ui, u0i, i):
-        s, _ = sample(sc, dispersion, key, i, _values_at(dispersion, ui, u0i, mask))
-        res = rollout(s, metrics=metrics)
-        return -obj(res.metrics), res.fail_step
+        m, fail = _value_at(sc, dispersion, obj, key, i, ui, u0i, mask, metrics)
+        return -m, fail
 
     grad = jax.vmap(jax.value_and_grad(neg, has_aux=True))
     (val, fail), g = grad(u, u0, indices)
@@ -93,9 +94,8 @@ def _ascent_step(sc, dispersion, obj, key, indices, u, u0, opt_state, mask, metr
 @partial(jax.jit, static_argnames=("dispersion", "obj", "metrics"))
 def _metric_at(sc, dispersion, obj, key, indices, u, u0, mask, metrics):
     def one(ui, u0i, i):
-        s, _ = sample(sc, dispersion, key, i, _values_at(dispersion, ui, u0i, mask))
-        res = rollout(s, metrics=metrics)
-        return jnp.where(res.fail_step >= 0, jnp.inf, obj(res.metrics))
+        m, fail = _value_at(sc, dispersion, obj, key, i, ui, u0i, mask, metrics)
+        return jnp.where(fail >= 0, jnp.inf, m)
 
     return jax.vmap(one)(u, u0, indices)
 
@@ -127,7 +127,7 @@ def worst_case(
     dtype = state_dtype(sc.x0)
     starts = max(2, n_starts)
     idx = jnp.arange(starts)
-    unit = jax.vmap(lambda i: dispersion.unit(jax.random.fold_in(key, i), dtype))
+    unit = jax.vmap(lambda i: sample_unit(sc, dispersion, key, i))
     u0 = unit(idx)  # the starts: Monte-Carlo samples 0 … starts−1
     u = jnp.clip(u0, U_MIN, U_MAX)
     mask = jnp.asarray(dispersion.continuous)

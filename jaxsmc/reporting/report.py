@@ -16,6 +16,7 @@ import numpy as np
 
 from jaxsmc.analysis.montecarlo import MonteCarloResult
 from jaxsmc.metrics import ERROR_KEYS
+from jaxsmc.sim.dispersion import as_sampler
 from jaxsmc.stats import spearman
 from jaxsmc.storage import write_atomic
 
@@ -362,7 +363,7 @@ def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, p
 def categories(sampler, inputs: dict) -> dict:
     """{input: {code: name}} for the inputs the dispersion draws from a list of choices (their
     ``labels``, else the codes as text); continuous inputs are absent."""
-    entries = getattr(sampler, "entries", ())
+    entries = () if sampler is None else as_sampler(sampler).entries
     out = {}
     for e in entries:
         if e.dist == "choice" and e.path in inputs:

@@ -3,7 +3,11 @@
 Sample i is drawn from ``fold_in(key, i)``, so it depends on nothing but the key and its index: the
 same whether it runs alone, in a batch of any size, in any chunk or on any device. ``sample`` is the
 one per-sample path (key → inputs → scenario, with the sample's own sensor-noise stream) that every
-batched entry point goes through: Monte Carlo, comparison, sensitivity, worst case and tuning.
+batched entry point goes through: Monte Carlo, comparison, and through the limit state
+(``jaxsmc.sim.limit_state``) sensitivity, worst case and tuning.
+
+A sampler is a ``Dispersion`` or a ``FunctionSampler`` (``jaxsmc.sim.dispersion``); the entry
+points here take a plain function ``fn(key, sc) -> sc`` too and wrap it (``as_sampler``).
 """
 
 from __future__ import annotations
@@ -17,11 +21,13 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsmc.pytree import state_dtype
+from jaxsmc.sim.dispersion import Dispersion, as_sampler
 from jaxsmc.sim.rollout import rollout
 from jaxsmc.sim.scenario import Scenario
 
 __all__ = [
     "sample",
+    "sample_unit",
     "sample_values",
     "draw",
     "replay",
@@ -39,22 +45,28 @@ __all__ = [
 _NOISE_STREAM = 0x5E15E
 
 
-def sample_values(sc: Scenario, dispersion, key, index):
+def sample_unit(sc: Scenario, dispersion: Dispersion, key, index):
+    """The unit coordinates u (d,) of sample ``index`` of a ``Dispersion``."""
+    return dispersion.unit(jax.random.fold_in(key, index), state_dtype(sc.x0))
+
+
+def sample_values(sc: Scenario, dispersion: Dispersion, key, index):
     """The named input values (d,) of sample ``index`` of a ``Dispersion``."""
-    k = jax.random.fold_in(key, index)
-    return dispersion.values(dispersion.unit(k, state_dtype(sc.x0)))
+    return dispersion.values(sample_unit(sc, dispersion, key, index))
 
 
 def sample(sc: Scenario, sampler, key, index, values=None):
     """Sample ``index`` around the nominal ``sc``: (scenario, inputs).
 
     ``sampler`` is a ``Dispersion`` (inputs: its named values; ``values`` may replace the drawn
-    ones, so sensitivity and worst-case search differentiate through this same path) or a plain
-    function ``sampler(key, sc) -> sc`` (inputs: the sampled plant parameters and initial state).
-    Each sample's sensor noise gets its own stream, independent of the draws of its inputs.
+    ones, so sensitivity and worst-case search differentiate through this same path) or a
+    ``FunctionSampler`` or plain function ``sampler(key, sc) -> sc`` (inputs: the sampled plant
+    parameters and initial state). Each sample's sensor noise gets its own stream, independent of
+    the draws of its inputs.
     """
+    sampler = as_sampler(sampler)
     k = jax.random.fold_in(key, index)
-    if hasattr(sampler, "apply"):
+    if isinstance(sampler, Dispersion):
         v = sample_values(sc, sampler, key, index) if values is None else values
         s = sampler.apply(sc, v)
         inputs = {name: v[i] for i, name in enumerate(sampler.names)}
@@ -88,6 +100,7 @@ def replay(sc: Scenario, sampler, key, index: int, log_every=1, metrics=None, de
     """
     from jaxsmc.sim.rollout import simulate
 
+    sampler = as_sampler(sampler)
     tr = simulate(draw(sc, sampler, key, index), log_every=log_every, metrics=metrics)
     res, _ = run_batch(sc, sampler, key, np.asarray([index]), metrics=metrics, devices=devices)
     study = {k: np.asarray(v[0]) for k, v in res.metrics.items()}
@@ -169,6 +182,7 @@ def run_batch(sc, sampler, key, indices, metrics=None, log_every=None, devices=N
     """
 
     core = sc.core()
+    sampler = as_sampler(sampler)
 
     def call(idx):
         return batch_rollout(core, sampler, key, idx, metrics=metrics, log_every=log_every)
@@ -186,6 +200,7 @@ def block_program(sc, sampler, key, metrics=None, log_every=None, devices=None):
     metrics, sampler, every constant they hold); ``out_info`` the per-lane output shapes."""
     from jax.sharding import SingleDeviceSharding
 
+    sampler = as_sampler(sampler)
     devices, _ = _layout(devices)
     lanes = jax.ShapeDtypeStruct(
         (block_size(devices[0]),), jnp.int32, sharding=SingleDeviceSharding(devices[0])

@@ -12,6 +12,15 @@ not start with a Scenario input (``fault.kind``) is *virtual*: its value only re
 hook, which builds structured inputs (a fault schedule) from the drawn values. Virtual names must be
 declared by the dispersion (``virtual=``); any other path must resolve into the scenario.
 
+Coordinates. A sample's continuous inputs are a differentiable function of its unit coordinates
+u ∈ (0, 1)^d (``Dispersion.values``) and of standard normals z ∈ R^d (``Dispersion.from_normal``:
+u = Φ(z), through the copula when a correlation is set), so a gradient or a rare-event estimator
+can act on either (``jaxsmc.sim.limit_state``).
+
+Samplers. The core takes two kinds of sampler: a ``Dispersion`` and a ``FunctionSampler``, which
+wraps a plain function ``fn(key, sc) -> sc``. ``as_sampler`` makes one of either at the edge (every
+analysis, ``sim.batch``'s entry points); anything else is refused there, naming the value.
+
 ``Dispersion.validate(sc)`` checks a dispersion against the nominal scenario on the host, before any
 rollout: every path resolves, every value its laws can draw gives a scenario that passes
 ``Scenario.validate`` (each entry at each end of its support, a 'normal' law at mean ± 8σ), every
@@ -26,6 +35,7 @@ import math
 import numbers
 from collections.abc import Callable
 from functools import partial
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +46,7 @@ from jaxsmc import paths
 from jaxsmc.pytree import check_choice, state_dtype
 from jaxsmc.storage import not_utf8
 
-__all__ = ["Uncertain", "Dispersion", "DISTRIBUTIONS", "MODES"]
+__all__ = ["Uncertain", "Dispersion", "FunctionSampler", "as_sampler", "DISTRIBUTIONS", "MODES"]
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "truncnormal", "choice")
 MODES = ("scale", "add", "set")
@@ -440,6 +450,24 @@ class Dispersion:
         z = chol @ jax.random.normal(key, (d,), dtype)
         return jnp.clip(ndtr(z), 1e-7, 1.0 - 1e-7)
 
+    def from_normal(self, z):
+        """Unit coordinates u (d,) from standard normals z (d,): u = Φ(L z), L the Cholesky factor
+        of the correlation (the identity when none is set), clipped to [1e-7, 1 − 1e-7] as
+        ``unit`` clips its draws. For z ~ N(0, I) u has the law of ``unit``'s draws, and for
+        z = ``normal(key)`` it is ``unit(key)`` (to rounding: an uncorrelated ``unit`` draws u
+        itself). Differentiable in z (zero beyond the clip, |z| ≳ 5.2)."""
+        z = jnp.asarray(z)
+        if self.correlation is not None:
+            z = jnp.linalg.cholesky(jnp.asarray(self.correlation, z.dtype)) @ z
+        return jnp.clip(ndtr(z), 1e-7, 1.0 - 1e-7)
+
+    def normal(self, key, dtype=jnp.float32):
+        """The standard normals z (d,) of the draw ``unit(key)``: ``from_normal(z)`` is that u (the
+        copula's own normals when a correlation is set, Φ⁻¹(u) otherwise)."""
+        if self.correlation is None:
+            return ndtri(self.unit(key, dtype))
+        return jax.random.normal(key, (len(self.entries),), dtype)
+
     def values(self, u):
         """Physical values (d,) from unit coordinates u (d,)."""
         return jnp.stack([e.from_unit(u[i]) for i, e in enumerate(self.entries)])
@@ -644,6 +672,46 @@ class Dispersion:
             ]
             for e in self.entries
         ]
+
+
+@dataclasses.dataclass(frozen=True)
+class FunctionSampler:
+    """A plain sampler function ``fn(key, sc) -> sc`` as the sampler type the core takes (beside
+    ``Dispersion``): ``sampler(key, sc)`` calls it. It has no named inputs (``entries`` is empty,
+    ``finish`` None, ``validate`` finds nothing), so a study records the sampled plant parameters
+    and initial state as its inputs. Two wrappers of the same function are equal (and hash
+    alike), so a jitted program that takes one as a static argument is reused."""
+
+    fn: Callable
+    entries: ClassVar[tuple] = ()
+    finish: ClassVar[None] = None
+
+    def __post_init__(self):
+        if not callable(self.fn) or isinstance(self.fn, (Dispersion, FunctionSampler, type)):
+            raise ValueError(
+                f"FunctionSampler needs a function sampler(key, sc) -> sc, got {self.fn!r}"
+            )
+
+    def __call__(self, key, sc):
+        return self.fn(key, sc)
+
+    def validate(self, sc) -> list[str]:
+        """Nothing to check before a rollout: a function's draws are known only by running it."""
+        return []
+
+
+def as_sampler(obj) -> Dispersion | FunctionSampler:
+    """``obj`` as a sampler the core takes: a ``Dispersion`` or a ``FunctionSampler`` as it is, a
+    function ``fn(key, sc) -> sc`` wrapped once into a ``FunctionSampler``; anything else is a
+    ValueError naming it."""
+    if isinstance(obj, (Dispersion, FunctionSampler)):
+        return obj
+    if callable(obj) and not isinstance(obj, type):
+        return FunctionSampler(obj)
+    raise ValueError(
+        "a sampler must be a Dispersion or a function sampler(key, sc) -> sc, got "
+        f"{obj!r} ({type(obj).__name__})"
+    )
 
 
 def lost_settings(sc, nominal, sampler) -> list[str]:
