@@ -5,6 +5,7 @@ js.use_cpu_cores()  # one XLA host device per core, before the first JAX computa
 sc = js.scenarios.get("flexarm-regulation", controller="asosmc")
 tr = js.simulate(sc)
 mc = js.monte_carlo(sc, n=1024, seed=0)
+st = js.run_study(sc, n=1024, seed=0, out="runs/arm", controllers=["smc", "asosmc"])
 """
 
 from jaxsmc import extend, scenarios
@@ -18,6 +19,7 @@ from jaxsmc.scenarios import load_gains
 from jaxsmc.sim.dispersion import Dispersion, Uncertain
 from jaxsmc.sim.rollout import Trajectory, rollout, simulate
 from jaxsmc.sim.scenario import Scenario
+from jaxsmc.study import StudyResult, run_study
 from jaxsmc.version import __version__, versions
 
 __all__ = [
@@ -37,6 +39,8 @@ __all__ = [
     "Uncertain",
     "sensitivity",
     "worst_case",
+    "run_study",
+    "StudyResult",
     "tune",
     "load_gains",
     "use_cpu_cores",

@@ -10,19 +10,42 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import functools
 import hashlib
+import importlib
 import json
 import math
 import os
-import shutil
+import shlex
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
+import traceback
+import warnings
 from pathlib import Path
 
+import numpy as np
+
+import jaxsmc as js
+from jaxsmc import scenarios
+from jaxsmc.analysis.montecarlo import MAX_SAMPLES, check_run_size, prepare
+from jaxsmc.analysis.objectives import tune_objective
+from jaxsmc.analysis.tune import TuneInterrupted, _interrupted
+from jaxsmc.cpu import use_cpu_cores
+from jaxsmc.gains import apply_gains
+from jaxsmc.pytree import InputWarning
+from jaxsmc.reporting.plotting import check_format, plot_trajectory
+from jaxsmc.sim import progress
+from jaxsmc.sim.batch import draw, metrics_difference, replay
+from jaxsmc.sim.dispersion import apply_overrides, load_overrides
+from jaxsmc.sim.keys import check_seed, seed_key
+from jaxsmc.sim.rollout import check_log_every, log_interval
+from jaxsmc.storage import WRITING, check_writable, write_atomic
+from jaxsmc.study import LIMIT_DISK_BYTES, LIMIT_SAMPLE_STEPS, STUDY, human, run_study
 from jaxsmc.version import __version__
 
 EPILOG = """examples:
@@ -38,15 +61,8 @@ EPILOG = """examples:
   jaxsmc bench --quick
 """
 
-STUDY = "study.json"
-STUDY_FORMAT = "jaxsmc-study/1"
 #: The most rows `jaxsmc simulate` logs (about 0.5 GB for a 12-state plant): beyond, refused.
 MAX_LOG_ROWS = 5_000_000
-#: The report's optional sections of a study folder's last report: a resume keeps them.
-REPORT_SECTIONS = "report_sections.json"
-#: Past these a run is refused unless --force (stated in --help).
-LIMIT_SAMPLE_STEPS = 10**12  # ~2 days at the 5-6 M sample-steps/s measured here on 2 cores
-LIMIT_DISK_BYTES = 100 * 2**30
 
 
 def _value(text: str):
@@ -75,8 +91,6 @@ def _scenario(name: str, controller: str | None, sets: dict, gains=None):
     Gains set with ``--set gains.*`` belong to the controller they are set on: each controller of a
     comparison gets the same settings, and one that lacks a named gain is refused.
     """
-    from jaxsmc import scenarios
-    from jaxsmc.gains import apply_gains
 
     # the file's gains before the settings, which are checked against the law they make (below)
     sc = scenarios.get(name, controller=controller or (gains.controller if gains else None))
@@ -112,8 +126,6 @@ def _gains_file(args):
                 "--gains FILE too"
             )
         return None
-    from jaxsmc import scenarios
-    from jaxsmc.gains import apply_gains
 
     tuned = scenarios.load_gains(path, any_task=args.gains_any_task)
     sc = scenarios.get(args.scenario)
@@ -129,9 +141,6 @@ def _foreign_gains(tuned, sc) -> str | None:
 
 
 def _jsonable(tree):
-    import dataclasses
-
-    import numpy as np
 
     if dataclasses.is_dataclass(tree):
         tree = {f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)}
@@ -142,7 +151,6 @@ def _jsonable(tree):
 
 
 def cmd_list(args) -> int:
-    from jaxsmc import scenarios
 
     for name in scenarios.names():
         sc = scenarios.get(name)
@@ -158,7 +166,6 @@ def cmd_list(args) -> int:
 def _steps_bar(enabled: bool, sc, sweeps: int = 1):
     """A bar over the steps of one long simulation (``sim.progress``: runs that tick), or of
     ``sweeps`` of them one after another (a replay: the logged run, then the study's block)."""
-    from jaxsmc.sim import progress
 
     if not enabled or sc.n_steps < progress.TICK_MIN_STEPS:
         return contextlib.nullcontext()
@@ -168,11 +175,6 @@ def _steps_bar(enabled: bool, sc, sweeps: int = 1):
 
 
 def cmd_simulate(args) -> int:
-    import numpy as np
-
-    import jaxsmc as js
-    from jaxsmc.sim.rollout import check_log_every, log_interval
-    from jaxsmc.storage import check_writable, write_atomic
 
     tuned = _gains_file(args)
     sc = _scenario(args.scenario, args.controller, _settings(args.set), tuned)
@@ -187,10 +189,6 @@ def cmd_simulate(args) -> int:
             if given is not None:
                 raise ValueError(f"{flag} needs --sample I (which Monte-Carlo sample to replay)")
     else:
-        from jaxsmc.analysis.montecarlo import MAX_SAMPLES, prepare
-        from jaxsmc.sim.batch import draw
-        from jaxsmc.sim.keys import check_seed, seed_key
-
         seed = check_seed(0 if args.seed is None else args.seed)
         if args.sample >= MAX_SAMPLES:
             raise ValueError(
@@ -217,8 +215,6 @@ def cmd_simulate(args) -> int:
         if path:
             check_writable(path, what, folder=False)
     if args.plot:
-        from jaxsmc.reporting.plotting import check_format
-
         check_format(args.plot, "--plot")
     for w in js.scenarios.check(sc):  # legal but probably not meant, e.g. a fault past t_final
         print(f"jaxsmc: warning: {w}", file=sys.stderr)
@@ -226,8 +222,6 @@ def cmd_simulate(args) -> int:
         with _steps_bar(not args.quiet, sc):
             tr = js.simulate(sc, log_every=log_every)
     else:  # the study's metrics: sample I in its lane of the study's block program
-        from jaxsmc.sim.batch import replay
-
         with _steps_bar(not args.quiet, sc, sweeps=2):
             tr = replay(nominal, sampler, key, args.sample, log_every=log_every)
     which = "" if args.sample is None else f", Monte-Carlo sample {args.sample} of seed {seed}"
@@ -251,8 +245,6 @@ def cmd_simulate(args) -> int:
         ok = (not tr.failed) and bool(all(np.ravel(sc.success(tr.metrics))))
         print(f"  success: {'yes' if ok else 'no'} ({sc.success_text})")
     if tr.log_metrics is not None:
-        from jaxsmc.sim.batch import metrics_difference
-
         gap = metrics_difference(tr.metrics, tr.log_metrics)
         own = {-1: "did not diverge"}.get(tr.log_fail_step, f"diverged at step {tr.log_fail_step}")
         print(
@@ -297,8 +289,6 @@ def cmd_simulate(args) -> int:
         )
         print(f"wrote {args.json}")
     if args.plot:
-        from jaxsmc.reporting.plotting import plot_trajectory
-
         plot_trajectory(tr, args.plot)
         print(f"wrote {args.plot}")
     return 0
@@ -306,8 +296,6 @@ def cmd_simulate(args) -> int:
 
 def _dispersion(args, sc):
     """The scenario's registered dispersion with --dispersion FILE and --disp overrides applied."""
-    from jaxsmc import scenarios
-    from jaxsmc.sim.dispersion import apply_overrides, load_overrides
 
     disp = scenarios.sampler(sc.name)
     changes, corr = {}, {}
@@ -348,141 +336,36 @@ def _controller_names(args, sc) -> list[str]:
     return names
 
 
-def _output_shapes(sc, sampler):
-    """Per-lane output shapes of a Monte-Carlo block, from its lowered program (traced, not run:
-    the study's fingerprint and its first block reuse this trace)."""
-    from jaxsmc.sim.batch import block_program
-    from jaxsmc.sim.keys import seed_key
-
-    return block_program(sc, sampler, seed_key(0)).out_info
-
-
-#: Bytes an .npz file spends per array beyond its data (zip entries, .npy header), at most.
-NPZ_ARRAY_BYTES = 512
-
-
-def _estimate(runs, sampler, n: int, out, chunk_size: int, seed: int, envelope: bool) -> dict:
-    """What a study costs: sample-steps, and the bytes it writes to ``out``, an estimate that errs
-    high (every file rounded up to the filesystem's blocks): the chunk files and result.npz of
-    each controller (binary, with the study record), their manifests, and the report (figures
-    and tables, ``report.report_bytes``)."""
-    import jax
-    import numpy as np
-
-    from jaxsmc.analysis.montecarlo import study
-    from jaxsmc.reporting.report import report_bytes
-
-    res, inputs = _output_shapes(runs[0], sampler)
-    arrays = jax.tree_util.tree_leaves((res.metrics, res.fail_step, inputs))
-    per_sample = sum(int(np.prod(a.shape[1:])) * a.dtype.itemsize for a in arrays)
-
-    def width(tree) -> int:  # numbers per sample
-        return sum(int(np.prod(a.shape[1:])) for a in jax.tree_util.tree_leaves(tree))
-
-    steps = sum(sc.n_steps for sc in runs) * n
-    files = []
-    for sc in runs:
-        record = len(json.dumps(study(sc, sampler, n, seed, chunk_size, None, program=False)))
-        manifest = 2 * record + 4096  # indented, with the program's digests and sources
-        overhead = NPZ_ARRAY_BYTES * (len(arrays) + 1)
-        files += [chunk_size * per_sample + overhead] * -(-n // chunk_size)
-        files += [n * per_sample + overhead + manifest, manifest]  # result.npz, manifest.json
-    files += report_bytes(
-        n,
-        len(runs),
-        len(runs[0].plant.error_names) or width(res.metrics),  # unnamed: at most the metrics'
-        width(res.metrics),
-        width(inputs),
-        envelope,
-    )
-    block = os.statvfs(_existing(Path(out))).f_frsize if out else 4096
-    disk = sum(-(-b // block) * block for b in files)
-    free = shutil.disk_usage(_existing(Path(out))).free if out else None
-    return {"sample_steps": steps, "disk": disk, "free": free, "metrics": sorted(res.metrics)}
+#: How the library's messages name the arguments of a study: by the command's flags.
+FLAGS = {
+    "samples": "--samples",
+    "out": "--out",
+    "out_dir": "--out DIR",
+    "resume": "--resume",
+    "force": "--force",
+    "metric": "--metric",
+    "sensitivity": "--sensitivity",
+    "worst_case": "--worst-case",
+    "envelope": "--envelope",
+}
 
 
-def _existing(path: Path) -> Path:
-    while not path.exists():
-        path = path.parent
-    return path
+def _study_inputs(args) -> dict:
+    """study.json's entries beside what the library records: the settings as typed, and the
+    digests of the --dispersion and --gains files."""
 
+    def digest(path):
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16] if path else None
 
-def _human(b: float) -> str:
-    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
-        if b < 1024 or unit == "PB":
-            return f"{b:.3g} {unit}"
-        b /= 1024
-
-
-def _study_record(args, names) -> dict:
-    disp_file = None
-    if args.dispersion:
-        disp_file = hashlib.sha256(Path(args.dispersion).read_bytes()).hexdigest()[:16]
     return {
-        "format": STUDY_FORMAT,
-        "scenario": args.scenario,
-        "controllers": names,
-        "samples": args.samples,
-        "seed": args.seed,
-        "chunk_size": args.chunk_size,
         "set": list(args.set or []),
         "disp": list(args.disp or []),
-        "dispersion_file": disp_file,
-        "gains_file": (
-            hashlib.sha256(Path(args.gains).read_bytes()).hexdigest()[:16]
-            if getattr(args, "gains", None)
-            else None
-        ),
+        "dispersion_file": digest(args.dispersion),
+        "gains_file": digest(getattr(args, "gains", None)),
     }
 
 
-def _check_study_folder(out: Path, record: dict, resume: bool) -> None:
-    """Refuse a foreign folder, a different study, or this study without --resume."""
-    from jaxsmc.storage import LOCK, ResultsFolderError, check_writable, read_json
-
-    check_writable(out, "--out", folder=True)
-    marker = out / STUDY
-    if marker.exists():
-        have = read_json(marker, "study record")
-        if have.get("format") != STUDY_FORMAT:
-            raise ResultsFolderError(f"{out} is not a jaxsmc study folder; use another --out")
-        diff = [
-            f"{k} ({have.get(k)!r} there, {record[k]!r} here)"
-            for k in record
-            if have.get(k) != record[k]
-        ]
-        if diff:
-            raise ResultsFolderError(
-                f"{out} holds a different study (differs in: {'; '.join(diff)}); use another --out"
-            )
-        if not resume:
-            raise ResultsFolderError(
-                f"{out} already holds this study; pass --resume to continue it or choose another "
-                "--out"
-            )
-    elif out.exists() and any(p.name != LOCK for p in out.iterdir()):
-        runs = sorted(p.parent.name for p in out.glob("runs/*/manifest.json"))
-        if runs:
-            raise ResultsFolderError(
-                f"{out} holds a study's runs (of {', '.join(runs)}) but not its {STUDY}, which "
-                "records the command's settings, so they cannot be checked against this command "
-                f"nor resumed; restore {out / STUDY} to resume, or use another --out (the files "
-                "stay as they are)"
-            )
-        raise ResultsFolderError(
-            f"{out} exists, is not empty and is not a jaxsmc results folder; use another --out"
-        )
-
-
 def cmd_montecarlo(args) -> int:
-    import contextlib
-
-    import jaxsmc as js
-    from jaxsmc.analysis.montecarlo import check_run_size, prepare
-    from jaxsmc.reporting.report import envelope_lanes, write_report
-    from jaxsmc.sim.keys import check_seed
-    from jaxsmc.storage import check_writable, folder_lock, write_atomic
-
     # -- every argument is checked before the first rollout ----------------------------------
     check_run_size(args.samples, args.chunk_size)
     check_seed(args.seed, "--seed")
@@ -501,156 +384,47 @@ def cmd_montecarlo(args) -> int:
         _scenario(args.scenario, c, sets, tuned if tuned and c == tuned.controller else None)
         for c in names
     ]
-    sampler = _dispersion(args, base)
-    warnings = []
-    for sc in runs:
-        warnings += [w for w in prepare(sc, sampler) if w not in warnings]
-    n_chunk = check_run_size(args.samples, args.chunk_size)[1]
-    envelope = args.envelope is None or args.envelope > 0
-    est = _estimate(runs, sampler, args.samples, args.out, n_chunk, args.seed, envelope)
-    if args.metric not in est["metrics"]:
-        raise ValueError(
-            f"--metric: unknown metric {args.metric!r}; this scenario has "
-            f"{', '.join(est['metrics'])}"
-        )
-    if args.sensitivity == 1:
-        raise ValueError(
-            "--sensitivity needs at least 2 samples (a rank correlation over one sample is "
-            "meaningless), got 1"
-        )
-    for what, v in (("--sensitivity", args.sensitivity), ("--worst-case", args.worst_case)):
-        if v and not args.out:
-            raise ValueError(f"{what} adds a section to the report: give --out DIR too")
-    if args.envelope is not None and not args.out:
-        raise ValueError("--envelope sets the report's envelope figure: give --out DIR too")
-    if args.envelope is not None and args.envelope > args.samples:
-        raise ValueError(
-            f"--envelope {args.envelope} is more than the study's --samples {args.samples}: "
-            "the envelopes show samples of the study"
-        )
-    n_envelope = min(64, args.samples) if args.envelope is None else args.envelope
-    too_big = []
-    if est["sample_steps"] > LIMIT_SAMPLE_STEPS:
-        too_big.append(f"{est['sample_steps']:.3g} sample-steps (limit {LIMIT_SAMPLE_STEPS:.0e})")
-    if est["disk"] > LIMIT_DISK_BYTES:
-        too_big.append(f"~{_human(est['disk'])} on disk (limit {_human(LIMIT_DISK_BYTES)})")
-    if est["free"] is not None and est["disk"] > est["free"]:
-        too_big.append(f"~{_human(est['disk'])} on disk, {_human(est['free'])} free")
-    if too_big and not args.force:
-        raise ValueError(
-            f"this run needs {'; '.join(too_big)}; lower --samples or pass --force to run it anyway"
-        )
-    out = Path(args.out) if args.out else None
-    with contextlib.ExitStack() as stack:
-        if out is not None:
-            record = _study_record(args, names)
-            _check_study_folder(out, record, args.resume)
-            stack.enter_context(folder_lock(out))
-            if not (out / STUDY).exists():
-                write_atomic(out / STUDY, json.dumps(record, indent=2))
-        if not args.quiet:
-            again = ""
-            if out is not None and n_envelope:
-                lanes = envelope_lanes(n_envelope)
-                again = (
-                    f"; then the report's envelopes run {n_envelope} samples again "
-                    f"({lanes} lanes × {len(runs)}, {lanes * sum(sc.n_steps for sc in runs):.3g} "
-                    "sample-steps; --envelope 0 skips them)"
-                )
-            print(
-                f"plan: {args.samples} samples × {len(runs)} controller(s), "
-                f"{est['sample_steps']:.3g} sample-steps"
-                + (f", ~{_human(est['disk'])} on disk" if out else "")
-                + again,
-                file=sys.stderr,
-            )
-        for w in warnings:
-            print(f"jaxsmc: warning: {w}", file=sys.stderr)
-        comparison = js.compare(
-            runs[0],
-            names,
-            n=args.samples,
-            seed=args.seed,
-            scenarios={sc.controller.name: sc for sc in runs},
-            sampler=sampler,
-            chunk_size=args.chunk_size,
-            out=None if out is None else out / "runs",
-            resume=args.resume,
-            progress=not args.quiet,
-            on_result=lambda mc: _print_summary(mc, args.metric),
-        )
-        results = [comparison.results[c] for c in names]
-        print(f"  criterion: {results[0].success_text}")
-        foreign = _foreign_gains(tuned, base)
+    foreign = _foreign_gains(tuned, base)
+
+    def compared(comparison) -> None:
+        print(f"  criterion: {comparison.results[names[0]].success_text}")
         if foreign:
             print(f"  gains: {foreign}")
-        if out is not None:
-            _keep_report_sections(args, out)
-            sens = worst = None
-            if args.sensitivity:
-                from jaxsmc.analysis.sensitivity import sensitivity
 
-                sens = sensitivity(
-                    runs[0], sampler, n=args.sensitivity, seed=args.seed, metric=args.metric
-                )
-            if args.worst_case:
-                from jaxsmc.analysis.worstcase import worst_case
-
-                worst = worst_case(
-                    runs[0],
-                    sampler,
-                    metric=args.metric,
-                    n_starts=args.worst_case,
-                    steps=20,
-                    seed=args.seed,
-                )
-            write_atomic(
-                out / REPORT_SECTIONS,
-                json.dumps({"sensitivity": args.sensitivity, "worst_case": args.worst_case}),
-            )
-            report = write_report(
-                results,
-                out,
-                metric=args.metric,
-                scenario=runs[0],
-                scenarios={sc.controller.name: sc for sc in runs},  # each with the user's --set
-                sampler=sampler,
-                n_envelope=n_envelope,
-                sensitivity=sens,
-                worst=worst,
-                progress=not args.quiet,
-                settings=_settings_text(args),
-            )
-            print(f"report: {report}")
+    result = run_study(
+        runs[0],
+        args.samples,
+        args.seed,
+        controllers=names,
+        scenarios={sc.controller.name: sc for sc in runs},  # each with the user's --set
+        sampler=_dispersion(args, base),
+        chunk_size=args.chunk_size,
+        out=args.out,
+        resume=args.resume,
+        metric=args.metric,
+        sensitivity=args.sensitivity,
+        worst_case=args.worst_case,
+        envelope=args.envelope,
+        force=args.force,
+        progress=not args.quiet,
+        settings=_settings_text(args),
+        record=_study_inputs(args) if args.out else None,
+        labels=FLAGS,
+        on_result=lambda mc: _print_summary(mc, args.metric),
+        on_compared=compared,
+    )
+    if result.report is not None:
+        print(f"report: {result.report}")
     return 0
 
 
 def _settings_text(args) -> str:
     """The run's settings as command-line flags (for the report and its replay command)."""
-    import shlex
 
     flags = [("--set", v) for v in args.set or []] + [("--disp", v) for v in args.disp or []]
     flags += [(f, v) for f, v in (("--dispersion", args.dispersion), ("--gains", args.gains)) if v]
     text = " ".join(f"{f} {shlex.quote(str(v))}" for f, v in flags)
     return text + (" --gains-any-task" if args.gains_any_task else "")
-
-
-def _keep_report_sections(args, out: Path) -> None:
-    """A resumed study keeps its report's sensitivity and worst-case sections unless the command
-    says otherwise (``--sensitivity 0`` drops one): a resume must not lose them."""
-    from jaxsmc.storage import read_json
-
-    path = out / REPORT_SECTIONS
-    before = read_json(path, "report sections") if args.resume and path.exists() else {}
-    for flag, attr in (("--sensitivity", "sensitivity"), ("--worst-case", "worst_case")):
-        if getattr(args, attr) is None:
-            setattr(args, attr, int(before.get(attr) or 0))
-            if getattr(args, attr):
-                print(
-                    f"jaxsmc: note: {flag} {getattr(args, attr)}, as in this study's last report "
-                    f"({flag} 0 leaves the section out)",
-                    file=sys.stderr,
-                )
 
 
 def _print_summary(mc, metric: str) -> None:
@@ -688,10 +462,6 @@ def _pair(text: str, what: str) -> tuple[float, float]:
 
 
 def cmd_tune(args) -> int:
-    import jaxsmc as js
-    from jaxsmc.analysis.objectives import tune_objective
-    from jaxsmc.analysis.tune import TuneInterrupted
-    from jaxsmc.sim.keys import check_seed
 
     # -- every argument is checked (by tune, before its first rollout) -------------------------
     check_seed(args.seed, "--seed")
@@ -745,10 +515,8 @@ def cmd_tune(args) -> int:
     return 0
 
 
-def _benchmarks():
-    """The ``benchmarks`` package of the source checkout this jaxsmc was installed from."""
-    import importlib
-
+def _checkout() -> Path:
+    """The source checkout this jaxsmc was installed from (its benchmarks/ beside the package)."""
     root = Path(__file__).resolve().parents[1]
     if not (root / "benchmarks" / "__init__.py").exists():
         raise ValueError(
@@ -756,53 +524,32 @@ def _benchmarks():
             "benchmarks/ beside the jaxsmc package, which an installed wheel does not ship; "
             "clone the repository and `pip install -e '.[dev]'` there"
         )
-    if str(root) not in sys.path:
-        sys.path.insert(0, str(root))
-    return importlib.import_module("benchmarks")
+    return root
+
+
+def bench_command(args) -> list[str]:
+    """The ``python -m benchmarks`` command line of ``jaxsmc [--cpu-devices N] bench ARGS``: the
+    options as typed, after the global ``--cpu-devices`` (the plan's device count too)."""
+    devices = [] if args.cpu_devices is None else ["--cpu-devices", str(args.cpu_devices)]
+    return [sys.executable, "-m", "benchmarks", *devices, *args.bench_args]
 
 
 def cmd_bench(args) -> int:
-    if args.devices is None and args.cpu_devices is not None:
-        args.devices = args.cpu_devices  # `jaxsmc --cpu-devices N bench`: the plan's count too
-    return _benchmarks().run(args)
+    """Run the checkout's ``python -m benchmarks`` (which owns the options, refuses a bad one
+    before measuring, and answers ``--help``); the ``jaxsmc`` process itself becomes it, a call
+    from Python waits for it. Its exit code is the command's."""
+    root = _checkout()
+    cmd = bench_command(args)
+    path = [str(root), *filter(None, [os.environ.get("PYTHONPATH")])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
+    if getattr(args, "process", False):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execve(sys.executable, cmd, env)
+    return subprocess.run(cmd, env=env, check=False).returncode
 
 
 DISP_FIELDS = "FIELD: dist, low, high, mean, std, choices or mode"
-
-BENCH_DESCRIPTION = (
-    "Throughput of jaxsmc's batched rollout against a per-sample NumPy loop, vectorised NumPy and "
-    "Numba on the launch-vehicle (heavy), flexible-arm (light), hypersonic (FANNC) and RLV "
-    "reentry (guidance + TV-HOSM) closed loops (needs a source checkout: the references live in "
-    "benchmarks/)."
-)
-
-
-def _bench_arguments(sp) -> None:
-    sp.add_argument("--quick", action="store_true", help="fewer sizes and shorter runs (~2-4 min)")
-    sp.add_argument(
-        "--json", metavar="OUT", help="write the results to this JSON file (default: none)"
-    )
-    sp.add_argument(
-        "--loops",
-        default="lv,flexarm,hsv,reentry",
-        help="comma-separated: lv, flexarm, hsv, reentry (default: all four)",
-    )
-    sp.add_argument(
-        "--devices",
-        type=_positive,
-        default=None,
-        metavar="N",
-        help="host devices of the jaxsmc runs on CPU, an integer (default: --cpu-devices if "
-        "given, else one per core)",
-    )
-    sp.add_argument(
-        "--rounds",
-        type=_positive,
-        default=1,
-        metavar="R",
-        help="time jaxsmc at N=8192 and the references R times, alternating; the ratios are the "
-        "medians of the rounds' paired ratios (default: 1)",
-    )
 
 
 def _positive(text: str) -> int:
@@ -953,7 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
         "montecarlo",
         help="dispersed samples of a scenario with summary statistics",
         description="Run a Monte-Carlo study: dispersed samples, statistics, optional report. "
-        f"Runs past {LIMIT_SAMPLE_STEPS:.0e} sample-steps or {_human(LIMIT_DISK_BYTES)} on disk "
+        f"Runs past {LIMIT_SAMPLE_STEPS:.0e} sample-steps or {human(LIMIT_DISK_BYTES)} on disk "
         "(or more than the free space) are refused unless --force.",
     )
     common(sp)
@@ -1143,18 +890,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     sp.set_defaults(fn=cmd_tune)
 
-    sp = sub.add_parser(
+    sub.add_parser(
         "bench",
-        help="throughput against NumPy and Numba references (--quick, --json FILE)",
-        description=BENCH_DESCRIPTION,
-    )
-    _bench_arguments(sp)
-    sp.set_defaults(fn=cmd_bench)
+        help="throughput against NumPy and Numba references (--quick, --json FILE; "
+        "`jaxsmc bench --help` lists the options)",
+        add_help=False,  # its options and --help are those of the checkout's benchmarks
+        prefix_chars="+",  # every option after `bench` is the benchmark's, in its order
+    ).set_defaults(fn=cmd_bench)
     return p
 
 
 def _use_cpu_cores(n):
-    from jaxsmc.cpu import use_cpu_cores
 
     try:
         use_cpu_cores(n)
@@ -1164,7 +910,6 @@ def _use_cpu_cores(n):
 
 
 def _import_modules(names) -> None:
-    import importlib
 
     sys.path.insert(0, str(Path.cwd()))  # a module next to where the user types the command
     for name in names:
@@ -1186,7 +931,6 @@ def _import_modules(names) -> None:
 def _user_line(err: BaseException) -> str:
     """FILE:LINE of the deepest frame of an exception in the user's code (not Python's import
     machinery, nor jaxsmc or a library it calls)."""
-    import traceback
 
     frames = traceback.extract_tb(err.__traceback__)
     own = [
@@ -1203,9 +947,6 @@ def _user_line(err: BaseException) -> str:
 def _one_line_warnings():
     """An ``InputWarning`` (legal but noteworthy input) as one ``jaxsmc: warning:`` line, once
     (each path that validates the scenario raises it again)."""
-    import warnings
-
-    from jaxsmc.pytree import InputWarning
 
     shown, seen = warnings.showwarning, set()
 
@@ -1224,9 +965,29 @@ def _one_line_warnings():
         warnings.showwarning = shown
 
 
+def parse(argv=None):
+    """The parsed command line ``argv`` (default ``sys.argv[1:]``); after ``bench`` every option
+    is the benchmark's (``bench_args``), which its own parser checks."""
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if args.command == "bench":
+        args.bench_args = rest
+    elif rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    return args
+
+
 def main(argv=None) -> int:
-    command = argv is None  # the `jaxsmc` process itself, not a call from Python (a notebook)
-    args = build_parser().parse_args(argv)
+    # argv None: the `jaxsmc` process itself, not a call from Python (a notebook)
+    return run_command(parse(argv), command=argv is None)
+
+
+def run_command(args, command: bool) -> int:
+    """Run the parsed command ``args`` (``args.fn``) as the command line does: bad input as one
+    line (exit 2), an OSError as one line (exit 1), Ctrl-C with what is kept (exit 130; in the
+    ``command`` process itself, within ``GRACE_S`` in every phase), ``--cpu-devices`` and
+    ``--import`` first, InputWarnings as one line each."""
+    args.process = command
     if getattr(args, "resume", False) and not args.out:
         print("jaxsmc: error: --resume needs --out DIR", file=sys.stderr)
         return 2
@@ -1292,7 +1053,6 @@ def _exit(rc: int, args) -> None:
     """Say what the interrupted command keeps and end the process now: once (the main thread
     and the watcher may both get here), on a line of its own (a progress bar may be open),
     output flushed, never in the middle of writing a file."""
-    from jaxsmc.storage import WRITING
 
     with _EXITING, WRITING:
         with contextlib.suppress(Exception):
@@ -1310,8 +1070,6 @@ def _interrupt_note(args) -> str:
         return args.interrupt_note
     out = getattr(args, "out", None)
     if args.command == "tune":  # the watcher ended it before tune could say
-        from jaxsmc.analysis.tune import _interrupted
-
         return _interrupted(out, args.steps)
     if args.command != "montecarlo":
         return "no file is left half-written"

@@ -88,7 +88,7 @@ FLOORS = (
     ("gains", "scenarios"),
     ("analysis",),
     ("reporting",),
-    ("extend", "cli", "__main__", ""),
+    ("extend", "study", "cli", "__main__", ""),
 )
 
 

@@ -421,18 +421,31 @@ def test_help_of_every_subcommand(cmd):
 
 
 def test_cpu_devices_before_bench_sets_its_plan(monkeypatch):
+    """`jaxsmc [--cpu-devices N] bench ARGS` runs `python -m benchmarks [--cpu-devices N] ARGS`
+    (the options as typed), whose plan takes the global count unless --devices is given."""
+    import benchmarks
     from jaxsmc import cli
 
+    class Planned(Exception):
+        pass
+
     seen = []
-    monkeypatch.setattr(
-        cli, "_benchmarks", lambda: type("B", (), {"run": lambda a: seen.append(a.devices) or 0})
-    )
+
+    def check(a):  # what the plan would get, not a measurement
+        seen.append(a.devices)
+        raise Planned
+
+    monkeypatch.setattr(benchmarks, "check", check)
     for argv, want in (
         (["--cpu-devices", "1", "bench"], 1),
         (["--cpu-devices", "1", "bench", "--devices", "2"], 2),
         (["bench"], None),
     ):
-        cli.cmd_bench(cli.build_parser().parse_args(argv))
+        cmd = cli.bench_command(cli.parse(argv))
+        assert cmd[:3] == [sys.executable, "-m", "benchmarks"], cmd
+        assert cmd[3:] == [a for a in argv if a != "bench"], cmd  # passed on exactly
+        with pytest.raises(Planned):
+            benchmarks.run(benchmarks.build_parser().parse_args(cmd[3:]))
         assert seen[-1] == want, argv
 
 

@@ -43,6 +43,7 @@ GROUPS = (
     "jaxsmc.scenarios",
     "jaxsmc.analysis",
     "jaxsmc.reporting",
+    "jaxsmc.study",
 )
 #: Modules left out: documented elsewhere.
 SKIP = ("jaxsmc.cli",)

@@ -72,6 +72,17 @@ class Comparison:
                 )
         return "\n".join(rows)
 
+    def summary(self, metric: str = "iae") -> dict:
+        """Each controller's ``MonteCarloResult.summary()`` and the paired differences against
+        the baseline, of ``metric`` (``paired``) and of the success rate (``paired_success``)."""
+        return {
+            "baseline": self.baseline,
+            "metric": metric,
+            "controllers": {name: mc.summary() for name, mc in self.results.items()},
+            "paired": self.paired(metric),
+            "paired_success": self.paired_success(),
+        }
+
 
 def _samples_seen(sc, sampler, n, seed) -> dict:
     """What decides each sample, but for the controller and its gains (``study``)."""

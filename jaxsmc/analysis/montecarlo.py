@@ -17,9 +17,13 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 
+from jaxsmc import scenarios
+from jaxsmc.metrics import ERROR_KEYS
 from jaxsmc.sim import progress
-from jaxsmc.sim.batch import count_blocks, run_batch
+from jaxsmc.sim.batch import block_program, count_blocks, replay, run_batch
+from jaxsmc.sim.dispersion import lost_settings
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.scenario import Scenario
 from jaxsmc.stats import describe, wilson_interval
@@ -161,9 +165,6 @@ class MonteCarloResult:
         than the study's (another setting, horizon or dispersion) is refused, saying what differs:
         it would replay another sample.
         """
-        from jaxsmc import scenarios
-        from jaxsmc.sim.batch import replay
-
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < self.n:
             raise ValueError(f"sample must be an integer in [0, {self.n}), got {i!r}")
         sc, smp, metrics = self.source if self.source is not None else (None, None, None)
@@ -199,8 +200,6 @@ class MonteCarloResult:
     def _labels(self, m, metric: str = "iae"):
         """Component labels of a metric: the error names for a per-error-component metric of that
         size, else the indices (control channels, signals)."""
-        from jaxsmc.metrics import ERROR_KEYS
-
         if metric in ERROR_KEYS and len(self.error_names) == m:
             return list(self.error_names)
         return [str(j) for j in range(m)]
@@ -285,8 +284,6 @@ def _program(sc: Scenario, sampler, seed, metrics, devices) -> dict:
     plant, law, metrics and sampler with every constant they hold; traced, not compiled, and the
     trace and lowering the run itself reuses), with digests of the source files it is built from,
     which only name what changed when the program differs."""
-    from jaxsmc.sim.batch import block_program
-
     text = block_program(sc, sampler, seed_key(seed), metrics, devices=devices).as_text()
     return {
         "digest": hashlib.sha256(text.encode()).hexdigest()[:16],
@@ -476,12 +473,8 @@ def prepare(sc: Scenario, sampler) -> list[str]:
     sc.validate()
     check = getattr(sampler, "validate", None)
     warnings = list(check(sc) or []) if callable(check) else []
-    from jaxsmc import scenarios
-
     nominal = scenarios.registered(sc)
     if nominal is not None:
-        from jaxsmc.sim.dispersion import lost_settings
-
         lost = lost_settings(sc, nominal, sampler)
         if lost:
             more = f" (and {len(lost) - 1} more: {'; '.join(lost[1:4])})" if len(lost) > 1 else ""
@@ -540,8 +533,6 @@ def monte_carlo(
     the chunks c with c mod P = p, all processes wait at a barrier, then every process merges
     all chunks in index order, so each holds the full result, identical to a one-process run.
     """
-    from jaxsmc import scenarios
-
     sc = scenarios.get(scenario) if isinstance(scenario, str) else scenario
     if not isinstance(sc, Scenario):
         raise ValueError(
@@ -564,8 +555,6 @@ def monte_carlo(
                 stack.enter_context(folder_lock(out))
                 folder = _prepare_folder(out, want, fp, resume)
             if n_proc > 1:
-                from jax.experimental import multihost_utils
-
                 # Process 0 creates (or checks) the folder; the others then join it.
                 multihost_utils.sync_global_devices(f"jaxsmc-prepare-{fp[:16]}")
                 if proc != 0:
@@ -613,8 +602,6 @@ def _run(sc, sampler, n, seed, chunk_size, folder, progress, metrics, devices, f
     if bar is not None:
         bar.close()
     if n_proc > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices(f"jaxsmc-merge-{fp[:16]}")
         chunks = [
             ch

@@ -123,6 +123,16 @@ class SensitivityResult:
         ]
         return sorted(rows, key=lambda row: -abs(row["rank_correlation"]))
 
+    def summary(self) -> dict:
+        """What was measured and, per input, its indices (``table``: sorted by |ρ|)."""
+        return {
+            "objective": self.objective,
+            "controller": self.controller,
+            "n": len(self.metric),
+            "n_failed": int(np.sum(self.failed)),
+            "inputs": self.table(),
+        }
+
 
 @partial(jax.jit, static_argnames=("dispersion", "obj", "metrics"))
 def _value_and_grads(sc, dispersion, obj, key, indices, metrics):

@@ -57,6 +57,25 @@ class WorstCaseResult:
     def gradient_wins(self) -> bool:
         return self.metric >= self.random_metric
 
+    def summary(self) -> dict:
+        """Both searches' worst metric (inf: a sample diverged) and inputs, and their cost."""
+        return {
+            "objective": self.objective,
+            "controller": self.controller,
+            "starts": self.starts,
+            "rollouts": self.rollouts,
+            "gradient": {"metric": float(self.metric), "inputs": _named(self, self.values)},
+            "random": {
+                "metric": float(self.random_metric),
+                "inputs": _named(self, self.random_values),
+            },
+            "gradient_wins": bool(self.gradient_wins),
+        }
+
+
+def _named(result, values) -> dict:
+    return dict(zip(result.names, map(float, np.asarray(values))))
+
 
 def _nan_low(v):
     v = np.asarray(v, dtype=np.float64)

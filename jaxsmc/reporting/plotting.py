@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
+
+from jaxsmc.storage import write_atomic
 
 __all__ = ["plot_trajectory", "new_figure", "save", "check_format"]
 
@@ -52,10 +55,6 @@ def check_format(path, what: str = "figure") -> None:
 def save(fig, path) -> Path:
     """Write ``fig`` to ``path`` atomically (folders created, tight layout, 130 dpi, the format
     of its suffix) and close it."""
-    import io
-
-    from jaxsmc.storage import write_atomic
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import fnmatch
 import io
 import json
 import sys
@@ -14,8 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsmc.analysis.compare import Comparison
 from jaxsmc.analysis.montecarlo import MonteCarloResult
 from jaxsmc.metrics import ERROR_KEYS
+from jaxsmc.reporting.plotting import DPI, new_figure, save
+from jaxsmc.reporting.sections import Section, description, report_section, statistics_lines
+from jaxsmc.sim import progress as progress_bars
+from jaxsmc.sim.batch import count_blocks, lanes_computed, run_batch
+from jaxsmc.sim.keys import seed_key
+from jaxsmc.sim.rollout import log_interval
 from jaxsmc.stats import spearman
 from jaxsmc.storage import write_atomic
 
@@ -114,8 +122,6 @@ def report_bytes(n: int, n_controllers: int, n_errors: int, n_metrics: int, n_in
     figures, summary.json (650 bytes measured per metric component and controller, 1000
     counted), report.md,
     README.txt and the per-sample tables (as CSV, the larger format)."""
-    from jaxsmc.reporting.plotting import DPI
-
     layouts = [(_DISTRIBUTION, LINE_BYTES_PER_PIXEL)]
     if n_inputs:
         layouts.append((_inputs_layout(min(3, n_inputs)), SCATTER_BYTES_PER_PIXEL))
@@ -139,10 +145,6 @@ INPUTS_FIGURE = "metric_vs_inputs.png"
 
 def envelopes(sc, sampler, seed: int, n_traj: int = 64, points: int = 200) -> dict:
     """Percentile bands of |e| over time from the first ``n_traj`` samples (logged decimated)."""
-    from jaxsmc.sim.batch import run_batch
-    from jaxsmc.sim.keys import seed_key
-    from jaxsmc.sim.rollout import log_interval
-
     log_every = log_interval(sc, max(1, sc.n_steps // points))
     res, _ = run_batch(sc, sampler, seed_key(seed), np.arange(n_traj), log_every=log_every)
     t = np.asarray(res.log["t"][0])
@@ -161,24 +163,31 @@ def write_report(
     out,
     metric: str = "iae",
     title: str | None = None,
+    *,
     scenario=None,
+    scenarios: dict | None = None,
     sampler=None,
     n_envelope: int = 64,
-    sensitivity=None,
-    worst=None,
-    scenarios: dict | None = None,
+    sections=(),
     progress: bool = False,
     settings: str = "",
 ) -> Path:
     """Write the report folder for one or several MonteCarloResults (one per controller, same
-    samples): summary.json, samples_<controller>.(parquet|csv), inputs.(parquet|csv), figures and
-    report.md. With ``scenario`` (or ``scenarios``, {controller: the Scenario it ran, gains
-    included}) and ``sampler`` it adds error envelopes of the first min(``n_envelope``, n)
-    samples, which it runs again with logging (``n_envelope=0``: no envelopes, no re-run; the
-    re-run costs whole blocks, ``envelope_lanes``); ``progress`` says so on stderr while it runs.
-    ``sensitivity`` (a SensitivityResult) and ``worst`` (a WorstCaseResult) add their sections.
-    ``settings``: the command-line settings of the run (``--set``/``--disp``/``--gains`` ...),
-    stated in the report and in its replay command."""
+    samples; or a ``Comparison``, its baseline first): summary.json,
+    samples_<controller>.(parquet|csv), inputs.(parquet|csv), figures and report.md.
+
+    report.md composes ``Section``s (``report_section``): the statistics of every controller,
+    the paired comparison of several, then one section per result of ``sections`` (e.g. a
+    ``SensitivityResult``, a ``WorstCaseResult``, a ``TuneResult``, or a ``Section`` as it is),
+    the figures and the failures. With ``scenario`` (or ``scenarios``, {controller: the Scenario
+    it ran, gains included}) and ``sampler`` it adds error envelopes of the first
+    min(``n_envelope``, n) samples, which it runs again with logging (``n_envelope=0``: no
+    envelopes, no re-run; the re-run costs whole blocks, ``envelope_lanes``); ``progress`` says
+    so on stderr while it runs. ``settings``: the command-line settings of the run
+    (``--set``/``--disp``/``--gains`` ...), stated in the report and in its replay command."""
+    if isinstance(results, Comparison):
+        first = results.results[results.baseline]
+        results = [first, *(mc for mc in results.results.values() if mc is not first)]
     results = [results] if isinstance(results, MonteCarloResult) else list(results)
     if isinstance(n_envelope, bool) or not isinstance(n_envelope, (int, np.integer)):
         raise ValueError(f"n_envelope must be an integer >= 0, got {n_envelope!r}")
@@ -203,20 +212,18 @@ def write_report(
     top = _top_inputs(results[0], inputs, metric, cats)
     if top:
         figs.append(_inputs_figure(results, inputs, top, metric, out, cats))
-    lines = _summary_section(results, summaries, metric, title)
-    if settings:
-        lines[4:4] = [f"Settings: `{settings}`.", ""]
-    lines[2:2] = _conclusion(results, summaries, metric, inputs, top, cats)
+    parts = [_head(results, summaries, metric, title, inputs, top, cats, settings)]
     if len(results) > 1:
-        lines += _comparison_section(results, metric)
-    if sensitivity is not None:
-        lines += _sensitivity_section(sensitivity)
-    if worst is not None:
-        lines += _worst_section(worst)
-    for heading, f in figs:
-        lines += ["", f"## {heading}", "", f"![{heading}]({f})"]
-    lines += _failures_section(results, inputs, top, cats, settings)
-    lines += ["", "## Files", "", files, ""]
+        first = results[0]
+        parts.append(Comparison({mc.controller: mc for mc in results}, first.controller))
+    parts += list(sections)
+    parts += [Section(heading, (f"![{heading}]({f})",)) for heading, f in figs]
+    parts.append(_failures_section(results, inputs, top, cats, settings))
+    parts.append(Section("Files", (files, "")))
+    lines = []
+    for part in parts:
+        section = part if isinstance(part, Section) else report_section(part, metric=metric)
+        lines += [*([""] if lines else []), *section.lines()]
     # a resumed study's folder keeps no figure of an earlier report that this one lacks (another
     # --metric, no envelopes): README.txt lists every PNG as the report's
     mine = {*out.glob("*_distribution.png"), out / ENVELOPE_FIGURE, out / INPUTS_FIGURE}
@@ -253,8 +260,6 @@ _FILES = (
 
 def write_readme(out) -> Path:
     """``out/README.txt``: what each file of the folder is."""
-    import fnmatch
-
     out = Path(out)
     names = sorted(p.name for p in out.iterdir() if p.name != "README.txt")
     lines = ["Files of this jaxsmc results folder:", ""]
@@ -276,8 +281,6 @@ def _write_tables(results, out: Path) -> str:
 
 
 def _distribution_figure(results, metric: str, out: Path):
-    from jaxsmc.reporting.plotting import new_figure, save
-
     first = results[0]
     fig, axes = new_figure(**_DISTRIBUTION, sharex=False)
     drawn = False
@@ -302,8 +305,6 @@ def _distribution_figure(results, metric: str, out: Path):
 def envelope_lanes(n_envelope: int, devices=None) -> int:
     """Samples the envelopes' re-run computes for ``n_envelope`` of them: whole aligned blocks
     (``jaxsmc.sim.batch.run_blocks``), so 64 cost as much as 256 per device."""
-    from jaxsmc.sim.batch import lanes_computed
-
     return lanes_computed(np.arange(n_envelope), devices)  # none for n_envelope = 0
 
 
@@ -313,9 +314,6 @@ def _rerun_bar(enabled: bool, controller: str, sc, n: int):
     if not enabled:
         yield
         return
-    from jaxsmc.sim import progress
-    from jaxsmc.sim.batch import count_blocks
-
     print(
         f"report: error envelopes of {controller}: running samples 0-{n - 1} again with logging "
         f"({envelope_lanes(n)} lanes, whole blocks)",
@@ -323,13 +321,11 @@ def _rerun_bar(enabled: bool, controller: str, sc, n: int):
         flush=True,
     )
     blocks = count_blocks(np.arange(n))
-    with progress.bar(f"envelopes/{controller}", n, sc.n_steps, blocks, "sample"):
+    with progress_bars.bar(f"envelopes/{controller}", n, sc.n_steps, blocks, "sample"):
         yield
 
 
 def _envelope_figure(results, runs: dict, sampler, n_envelope: int, out: Path, progress=False):
-    from jaxsmc.reporting.plotting import new_figure, save
-
     seed = results[0].seed
     env = {}
     for mc in results:
@@ -405,8 +401,6 @@ def _top_inputs(first, inputs: dict, metric: str, cats: dict | None = None, k: i
 
 
 def _inputs_figure(results, inputs: dict, top: list, metric: str, out: Path, cats: dict):
-    from jaxsmc.reporting.plotting import new_figure, save
-
     first = results[0]
     ok = ~first.failed
     fig, axes = new_figure(**_inputs_layout(len(top)), sharex=False)
@@ -492,127 +486,24 @@ def _conclusion(results, summaries: dict, metric: str, inputs: dict, top: list, 
     return [" ".join(lines), ""]
 
 
-def _summary_section(results, summaries: dict, metric: str, title) -> list:
-    from jaxsmc.stats import clopper_pearson_interval, cvar
-
-    first = results[0]
-    lines = [
-        f"# Monte-Carlo report: {title or first.scenario}",
-        "",
-        f"{first.n} samples, seed {first.seed}; every controller on the same samples (common "
-        f"random numbers). Success criterion: {first.success_text or 'no divergence'}.",
-        "",
-    ]
-    for w in first.warnings:
-        lines += [f"*Warning*: {w}", ""]
-    for mc in results:
-        d = summaries[mc.controller]["diverged"]
-        if d["count"]:
-            when = d.get("time_s", d["step"])
-            unit = " s" if "time_s" in d else " (step)"
-            who = "every sample" if d["all"] else f"{d['count']} samples"
-            lines += [
-                f"**{mc.controller}: {who} diverged**, first at {when['first']:.4g}{unit}, "
-                f"median {when['median']:.4g}{unit}, last {when['last']:.4g}{unit}; their "
-                "metrics are left out of the statistics.",
-                "",
-            ]
-    lines += [
-        f"| controller | success | Wilson 95 % | Clopper-Pearson 95 % | diverged | {metric} mean | "
-        "p50 | p95 | p99 | CVaR95 | worst |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for mc in results:
-        s = summaries[mc.controller]
-        v = mc.total(metric)[~mc.failed]
-        q = np.percentile(v, [50, 95, 99]) if v.size else [np.nan] * 3
-        lo, hi = s["success"]["wilson95"]
-        clo, chi = clopper_pearson_interval(s["success"]["count"], mc.n)
-        lines.append(
-            f"| {mc.controller} | {s['success']['rate']:.4f} | [{lo:.4f}, {hi:.4f}] | "
-            f"[{clo:.4f}, {chi:.4f}] | {s['n_failed']} | "
-            f"{v.mean() if v.size else np.nan:.4g} | {q[0]:.4g} | {q[1]:.4g} | {q[2]:.4g} | "
-            f"{cvar(v) if v.size else np.nan:.4g} | {v.max() if v.size else np.nan:.4g} |"
-        )
-    return lines
-
-
-def _comparison_section(results, metric: str) -> list:
-    from jaxsmc.analysis.compare import Comparison
-
-    first = results[0]
-    comp = Comparison({mc.controller: mc for mc in results}, first.controller)
-    return [
-        "",
-        f"## Paired comparison against {first.controller}",
-        "",
-        f"Δ = {metric}(controller) − {metric}({first.controller}) per sample, over samples "
-        "where neither diverged; negative means better than the baseline. Interval: Student t "
-        "on n − 1 degrees of freedom, n those samples.",
-        "",
-        comp.table(metric),
-    ]
-
-
-def _sensitivity_section(sensitivity) -> list:
-    lines = [
-        "",
-        f"## Sensitivity of {sensitivity.objective} ({sensitivity.controller})",
-        "",
-        f"{len(sensitivity.metric)} samples. Gradient index: mean ∂metric/∂input × "
-        "σ(input), through the rollout with `jax.grad`; regression index: least-squares "
-        "slope on all inputs × σ; rank: Spearman ρ. Sorted by |ρ|.",
-        "",
-        "| input | gradient index | regression index | rank correlation "
-        "| gradient sign = rank sign |",
-        "|---|---|---|---|---|",
-    ]
-    rows = sensitivity.table()
-    lines += [
-        f"| {r['input']} | {r['gradient_index']:+.4g}"
-        f"{' (exploded)' if r['gradient_exploded'] else ''} | "
-        f"{r['regression_index']:+.4g} | {r['rank_correlation']:+.3f} | "
-        f"{'yes' if r['agree_in_sign'] else 'no'} |"
-        for r in rows
-    ]
-    if any(r["gradient_exploded"] for r in rows):
-        lines += [
-            "",
-            "*Exploded*: the pathwise gradient of this controller's closed loop grows "
-            "without bound over the horizon (switching/chattering dynamics), so it is no "
-            "estimate of the average effect; trust the regression and rank columns.",
-        ]
-    return lines
-
-
-def _worst_section(worst) -> list:
-    fmt = lambda v: "diverged" if np.isinf(v) else f"{v:.4g}"  # noqa: E731
-    lines = [
-        "",
-        f"## Worst case of {worst.objective} ({worst.controller})",
-        "",
-        f"Projected gradient ascent from {worst.starts} starts: {fmt(worst.metric)}; random "
-        f"search with the same {worst.rollouts} rollouts: {fmt(worst.random_metric)}.",
-        "",
-        "| input | gradient worst case | random-search worst |",
-        "|---|---|---|",
-    ]
-    return lines + [
-        f"| {n} | {a:.5g} | {b:.5g} |"
-        for n, a, b in zip(worst.names, worst.values, worst.random_values)
-    ]
+def _head(results, summaries: dict, metric: str, title, inputs, top, cats, settings) -> Section:
+    """The page's title and first lines: the conclusion, what ran, the settings, the statistics
+    of every controller."""
+    body = [*_conclusion(results, summaries, metric, inputs, top, cats), description(results[0])]
+    body += ["", *([f"Settings: `{settings}`.", ""] if settings else [])]
+    body += statistics_lines(results, summaries, metric)
+    return Section(f"Monte-Carlo report: {title or results[0].scenario}", tuple(body), level=1)
 
 
 def _failures_section(
     results, inputs: dict, top: list, cats: dict | None = None, settings: str = ""
-) -> list:
+) -> Section:
     first = results[0]
-    lines = ["", "## Failures", ""]
     fail_rows = [(mc, i) for mc in results for i in np.flatnonzero(~mc.success)[:10]]
     if not fail_rows:
-        return lines + ["No sample failed the criterion."]
+        return Section("Failures", ("No sample failed the criterion.",))
     keys = top or list(inputs)[:3]
-    lines += [
+    lines = [
         "Unsuccessful samples (first 10 per controller), with their most influential "
         f"inputs; replay sample i with `mc.replay(i)` or `jaxsmc simulate {first.scenario} "
         f"--controller C --sample i --seed {first.seed}"
@@ -629,4 +520,4 @@ def _failures_section(
             + " |"
         )
     counts = ", ".join(f"{mc.controller}: {int((~mc.success).sum())}" for mc in results)
-    return lines + ["", f"Unsuccessful per controller: {counts}."]
+    return Section("Failures", (*lines, "", f"Unsuccessful per controller: {counts}."))
