@@ -141,7 +141,6 @@ def _foreign_gains(tuned, sc) -> str | None:
 
 
 def _jsonable(tree):
-
     if dataclasses.is_dataclass(tree):
         tree = {f.name: getattr(tree, f.name) for f in dataclasses.fields(tree)}
     if isinstance(tree, dict):
@@ -151,7 +150,6 @@ def _jsonable(tree):
 
 
 def cmd_list(args) -> int:
-
     for name in scenarios.names():
         sc = scenarios.get(name)
         ctrls = ", ".join(n for n, _ in sc.controllers)
@@ -175,7 +173,6 @@ def _steps_bar(enabled: bool, sc, sweeps: int = 1):
 
 
 def cmd_simulate(args) -> int:
-
     tuned = _gains_file(args)
     sc = _scenario(args.scenario, args.controller, _settings(args.set), tuned)
     nominal = sc
@@ -462,7 +459,6 @@ def _pair(text: str, what: str) -> tuple[float, float]:
 
 
 def cmd_tune(args) -> int:
-
     # -- every argument is checked (by tune, before its first rollout) -------------------------
     check_seed(args.seed, "--seed")
     sc = _scenario(args.scenario, args.controller, _settings(args.set))
@@ -901,7 +897,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _use_cpu_cores(n):
-
     try:
         use_cpu_cores(n)
     except RuntimeError as err:  # called in-process after JAX started (a notebook)
@@ -910,7 +905,6 @@ def _use_cpu_cores(n):
 
 
 def _import_modules(names) -> None:
-
     sys.path.insert(0, str(Path.cwd()))  # a module next to where the user types the command
     for name in names:
         try:
