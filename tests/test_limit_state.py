@@ -26,6 +26,7 @@ def _iae(m):
     return jnp.sum(m["iae"])
 
 
+@pytest.mark.slow
 def test_the_value_is_the_drawn_samples_rollout():
     """Each coordinate system gives the drawn sample; the value equals ``js.simulate`` of the
     drawn scenario to float32 rounding, not bit for bit: each is a program of its own (here, a

@@ -18,6 +18,7 @@ def _arm(**kw):
     return js.scenarios.get(ARM, t_final=0.2, **kw)
 
 
+@pytest.mark.slow
 def test_a_study_from_python_reports_itself_and_resumes(tmp_path):
     out = tmp_path / "study"
     lines = []
@@ -73,6 +74,7 @@ def test_a_study_checks_its_arguments_before_the_first_rollout(tmp_path):
     assert not any(tmp_path.iterdir())  # nothing was written
 
 
+@pytest.mark.slow
 def test_every_result_has_a_summary_and_a_report_section(tmp_path):
     sc, sampler = _arm(), js.scenarios.sampler(ARM)
     comp = js.compare(sc, ["asosmc", "smc"], n=3, seed=0, progress=False)
