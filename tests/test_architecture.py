@@ -141,3 +141,35 @@ def test_every_scenario_and_controller_bit_identical(x64):
     got = digests.every(x64)
     assert len(want) >= 38 and sorted(got) == sorted(want)
     assert {k: v for k, v in got.items() if v != want[k]} == {}
+
+
+def test_the_public_names_work_as_the_design_writes_them():
+    """The import paths and calls of the design's public API (shared/design/DESIGN.md), as
+    written there: the new rooms, no old path."""
+    import jaxsmc as js
+    from jaxsmc.controllers import tvhosm
+    from jaxsmc.controllers.compose import cascade
+    from jaxsmc.systems import launch_vehicle as lv
+
+    assert tvhosm.coefficients(2).shape == (2, 2) and callable(cascade)
+    faults = lv.FaultSchedule.of(
+        lv.bias("booster4", deg=-3.0, onset=20.0),
+        lv.bias("booster3", deg=3.0, amp_deg=0.5, freq=0.5, onset=20.0),
+        lv.loss("booster2", efficiency=0.5, onset=40.0),
+        lv.stuck("core3", onset=15.0),
+        lv.floating("core2", onset=30.0),
+    )
+    sc = js.scenarios.get("lv-multi-fault", faults=faults, t_final=45.0)
+    assert sc.params.faults is faults and sc.t_final == 45.0
+    assert sc.replace(controller="smc").controller.name == "smc"
+    for name in ("simulate", "monte_carlo", "MonteCarloResult", "tune", "load_gains", "extend"):
+        assert hasattr(js, name), name
+    assert set(js.scenarios.names()) == {
+        "flexarm-regulation", "flexarm-tracking", "lv-multi-fault", "lv-timevarying-fault",
+        "hsv-case1", "hsv-case2", "hsv-case3", "rlv-case1", "rlv-case2",
+    }  # fmt: skip
+    import importlib
+
+    for old in ("jaxsmc.plants", "jaxsmc.analysis.dispersion", "jaxsmc.reporting.stats"):
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module(old)
