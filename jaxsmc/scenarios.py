@@ -573,7 +573,7 @@ def _text(x) -> str:
 
 def check(sc: Scenario) -> list[str]:
     """Host-side warnings about a scenario that is valid but probably not what was meant: a
-    scheduled fault that starts at or after ``t_final`` and so never acts (the plant parameters'
+    scheduled fault that starts at or after ``t_final`` and so never acts (the plant's declared
     ``horizon_warnings``). Refusals stay in ``sc.validate()``."""
-    hook = getattr(sc.params, "horizon_warnings", None)
-    return list(hook(sc.t_final)) if hook is not None else []
+    hook = sc.plant.horizon_warnings
+    return list(hook(sc.params, sc.t_final)) if hook is not None else []

@@ -68,6 +68,9 @@ class Plant:
       V frozen (+10 ft/s against float64 after 20 s). Costs one state-sized carry and three
       additions per state per step; a ``project`` acts on the sum, the carried error unchanged.
     - ``error_names``: labels of the components of ``e`` (for reports).
+    - ``horizon_warnings(p, t_final) -> [str]`` (optional): what is legal but noteworthy about
+      parameters ``p`` over the horizon (a fault that starts after it and never acts), said
+      before a run (``jaxsmc.scenarios.check``); None: nothing to say.
 
     The state ``x`` may be any pytree of arrays (a 1-D vector is the common case); ``dynamics``
     returns ẋ with the same structure. The integrators, the divergence check and the freezing of a
@@ -88,6 +91,7 @@ class Plant:
     forcing: Callable[..., Any] | None = None
     stage_forcing: Callable[..., Any] | None = None
     compensated: bool = False
+    horizon_warnings: Callable[..., Any] | None = None
 
     def __post_init__(self):
         if self.stage_forcing is not None and self.forcing is None:

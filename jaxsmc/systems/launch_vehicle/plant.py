@@ -369,6 +369,11 @@ def actuate(t, u_cmd, astate, p: LVParams):
     return engine_step(t, u_cmd, astate, p.faults, limits, fast=p.fast_math)
 
 
+def horizon_warnings(p: LVParams, t_final: float) -> list[str]:
+    """The plant's declared hook (``Plant.horizon_warnings``): ``LVParams.horizon_warnings``."""
+    return p.horizon_warnings(t_final)
+
+
 PLANT = Plant(
     name="launch-vehicle",
     dynamics=dynamics,
@@ -381,6 +386,7 @@ PLANT = Plant(
     command=command,
     error_names=ERROR_NAMES,
     state_names=STATE_NAMES,
+    horizon_warnings=horizon_warnings,
 )
 
 
