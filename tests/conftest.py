@@ -62,6 +62,36 @@ SECOND_CASES = {
     ),
     "test_lv_faults.py::test_each_fault_kind_reaches_the_plant": ("tv-bias", "float"),
     "test_metrics.py::test_streaming_equals_pure": ("1-257-1-1", "2-150-3-2"),
+    # the command line's one-line refusals: a subprocess each (JAX imported), three stay fast
+    "test_validation.py::test_cli_bad_input_is_one_line_exit_2": (
+        "args2-dt must be > 0, got 0.0", "args3-t_final must be finite, got nan",
+        "args5---set expects key=value", "args6-must be a positive integer, got 0",
+        "args7---resume needs --out",
+        "args8---cpu-devices: must be a positive integer, got 0",
+    ),
+    "test_reliability.py::test_simulate_bad_outputs_refused_before_running": (
+        "extra1-cannot write", "extra2-is a folder", "extra3-positive integer",
+        "extra4-nearest that fit", "extra5---sample must be below 2146435072",
+        "extra7-more than the 5e+06 a trajectory",
+    ),
+    "test_reliability.py::test_help_of_every_subcommand": ("cmd1", "cmd2", "cmd3"),
+    "test_cpu.py::test_bad_count_names_the_value": ("-2", "1.5", "True"),
+    # one law per family and task stays fast; the others are the same check again
+    "test_flexarm_controllers.py::test_closed_loop_matches_solve_ivp": (
+        "regulation-smc", "regulation-asmc", "regulation-asosmc", "tracking-asmc",
+    ),
+    "test_flexarm_controllers.py::test_nominal_closed_loop_converges": ("smc", "asmc", "mpc"),
+    "test_flexarm_controllers.py::test_adaptive_law_makes_the_lyapunov_function_decrease": (
+        "regulation-asosmc", "tracking-asmc",
+    ),
+    "test_switching.py::test_control_changes_with_eps_and_tends_to_sign": (
+        "lv-multi-fault-sta", "flexarm-tracking-smc", "flexarm-tracking-asmc",
+        "flexarm-tracking-asosmc",
+    ),
+    # every scenario × controller is compared bit for bit by test_architecture.py (long tier)
+    "test_implicit.py::test_explicit_default_is_bit_identical_to_before": (
+        "lv-multi-fault-smc-bl", "lv-multi-fault-sta",
+    ),
 }  # fmt: skip
 
 

@@ -172,6 +172,7 @@ def test_the_unforced_undamped_plant_keeps_its_energy(pendulum):
     assert np.max(np.abs(e - e[0])) < 1e-10 * e[0], np.max(np.abs(e - e[0]))
 
 
+@pytest.mark.slow
 def test_every_tool_runs_on_the_registered_name(pendulum, tmp_path):
     root, _ = pendulum
     assert NAME in js.scenarios.names()
