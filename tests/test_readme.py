@@ -18,7 +18,7 @@ SMALL = {
 }
 
 
-def test_readme_python_example_runs():
+def test_readme_python_example_runs(tmp_path):
     text = (ROOT / "README.md").read_text()
     code = re.search(r"## In Python\n\n```python\n(.*?)```", text, re.S).group(1)
     assert len(code.strip().splitlines()) <= 15, "the README promises a 15-line example"
@@ -27,7 +27,7 @@ def test_readme_python_example_runs():
         assert re.search(pattern, code), big
         code = re.sub(pattern, small, code)
     r = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=ROOT
-    )
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=tmp_path
+    )  # in a folder of its own: the example writes runs/arm where it is run
     assert r.returncode == 0, r.stderr[-3000:]
     assert "rlv-case2" in r.stdout and "wilson95" in r.stdout
