@@ -9,6 +9,9 @@ UV      := uv==0.13.15
 # Two workers: the suite is compile-bound, one core each; loadgroup keeps a group's module
 # fixture (the wheel's venv) on one worker.
 PYTEST  := -m pytest -n 2 --dist loadgroup
+# The XLA programs the tests compile, kept between runs (tests/conftest.py): the long tier starts
+# with the fast tier's programs, a second run with every unchanged one; `make clean` empties it.
+export JAXSMC_TEST_XLA_CACHE ?= $(abspath $(VENV))/xla-cache
 
 .PHONY: test test-long test-all test-latest lock digests demo lint clean notebooks api
 
@@ -40,7 +43,7 @@ test-latest:
 	.venv-latest/bin/python -m pip install --quiet --upgrade pip
 	.venv-latest/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager -e ".[dev]"
 	.venv-latest/bin/python -m pip freeze --exclude-editable > .venv-latest/versions.txt
-	.venv-latest/bin/python $(PYTEST)
+	JAXSMC_TEST_XLA_CACHE=$(abspath .venv-latest)/xla-cache .venv-latest/bin/python $(PYTEST)
 
 # requirements/{core,dev}.txt from pyproject.toml's ranges: one version of each package for every
 # platform and Python the project supports (uv's universal resolution, fewest versions).

@@ -18,19 +18,29 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 
 def pytest_configure(config):
-    """One persistent XLA compilation cache for the whole run, shared by the xdist workers and
-    every subprocess they start (through the environment): the many command-line tests compile
-    the same programs again in fresh processes. It starts empty, so a run still compiles each
-    program once, and a cached executable is the one the compiler would have produced. Locked
-    (max size set, filelock installed) so that concurrent writers never hand a reader half a
-    file. `JAXSMC_TEST_XLA_CACHE=0` turns it off."""
-    if os.environ.get("JAXSMC_TEST_XLA_CACHE", "1") == "0" or hasattr(config, "workerinput"):
-        return  # off, or an xdist worker: it inherited the controller's environment
-    path = tempfile.mkdtemp(prefix="jaxsmc-test-xla-")
+    """One persistent XLA compilation cache shared by the xdist workers and every subprocess they
+    start (through the environment): the many command-line tests compile the same programs again
+    in fresh processes. A cached executable is the one the compiler would have produced (the key
+    is the program, the compile options and the jax/jaxlib versions). Locked (max size set,
+    filelock installed) so that concurrent writers never hand a reader half a file.
+
+    `JAXSMC_TEST_XLA_CACHE`: unset, a fresh folder for this run, removed at its end; a path, that
+    folder, kept (the Makefile's `.venv/xla-cache`: the long tier starts with the fast tier's
+    programs compiled, and a second `make test` with every unchanged program); `0`, off."""
+    if hasattr(config, "workerinput"):
+        return  # an xdist worker: it inherited the controller's environment
+    where = os.environ.get("JAXSMC_TEST_XLA_CACHE", "")
+    if where == "0":
+        return
+    if where:
+        path = os.path.abspath(where)
+        os.makedirs(path, exist_ok=True)
+    else:
+        path = tempfile.mkdtemp(prefix="jaxsmc-test-xla-")
+        config._jaxsmc_xla_cache = path  # removed at the end
     os.environ["JAX_COMPILATION_CACHE_DIR"] = path
-    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(8 << 30)
+    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(4 << 30)  # least recently used go first
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
-    config._jaxsmc_xla_cache = path
 
 
 def pytest_unconfigure(config):
