@@ -11,6 +11,7 @@ documented face, no second implementation.
 """
 
 from jaxsmc.controllers import compose
+from jaxsmc.controllers.error_system import ErrorSystem, OutputChain
 from jaxsmc.controllers.switching import Switching, sig, switch, with_switching
 from jaxsmc.metrics import (
     DEFAULT_METRICS,
@@ -52,7 +53,9 @@ __all__ = [
     "Uncertain",
     "register",
     "Entry",
-    # the sign terms of a sliding-mode law
+    # what a generic law reads of a plant, and the sign terms of a sliding-mode law
+    "ErrorSystem",
+    "OutputChain",
     "Switching",
     "switch",
     "sig",

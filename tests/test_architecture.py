@@ -9,6 +9,8 @@ from pathlib import Path
 import digests
 import pytest
 
+import jaxsmc as js
+
 PACKAGE = Path(__file__).resolve().parents[1] / "jaxsmc"
 
 
@@ -173,3 +175,15 @@ def test_the_public_names_work_as_the_design_writes_them():
     for old in ("jaxsmc.plants", "jaxsmc.analysis.dispersion", "jaxsmc.reporting.stats"):
         with pytest.raises(ModuleNotFoundError):
             importlib.import_module(old)
+
+
+def test_the_analyses_take_a_scenario_not_a_name():
+    """Names are resolved at the edge (js.scenarios.get, the command line, js.run_study): an
+    analysis handed a name says how to make the Scenario, before any work."""
+    for run in (
+        lambda: js.monte_carlo("flexarm-regulation", n=4),
+        lambda: js.compare("flexarm-regulation", n=4),
+        lambda: js.tune("flexarm-regulation"),
+    ):
+        with pytest.raises(TypeError, match=r"scenario must be a Scenario, got 'flexarm-regulati"):
+            run()

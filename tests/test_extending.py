@@ -103,7 +103,7 @@ def test_super_twisting_reaches_the_surface_in_finite_time():
 
 def test_registered_name_runs_monte_carlo_and_the_cli(tmp_path, capsys):
     assert "byo-double-integrator" in js.scenarios.names()
-    mc = js.monte_carlo("byo-double-integrator", n=16, seed=0, progress=False)
+    mc = js.monte_carlo(js.scenarios.get("byo-double-integrator"), n=16, seed=0, progress=False)
     assert mc.n == 16 and mc.controller == "sta" and not mc.failed.any()
     assert mc.success.all()  # every draw of the dispersion settles into ±1 cm by 3 s
     assert mc.metrics["iae"].shape == (16, 1)
@@ -169,7 +169,7 @@ def test_registry_names_and_clashes():
     js.scenarios.register("byo-v2", byo.nominal, narrow, "a variant")
     try:
         assert js.scenarios.get("byo-v2").name == "byo-v2"
-        mc = js.monte_carlo("byo-v2", n=4, seed=0, progress=False)
+        mc = js.monte_carlo(js.scenarios.get("byo-v2"), n=4, seed=0, progress=False)
         assert set(mc.inputs) == {"params.b"}  # its own dispersion, not byo-double-integrator's
         js.scenarios.register("byo-v2", byo.nominal, narrow, "again")  # a cell run twice
         with pytest.raises(ValueError, match="'flexarm-regulation' is already registered"):

@@ -50,15 +50,15 @@ def _b64(p):
 
 
 def test_default_gains_are_the_papers():
-    g = fc.SOSMCGains.default("tracking")
+    g = fc.SOSMC.default_gains("tracking")
     assert (g.k11, g.k12, g.k21, g.k22) == (200.0, 170.0, 170.0, 150.0)
     assert (g.a11, g.a12, g.a21, g.a22) == (0.5, 0.3, 0.5, 0.3)
-    g = fc.ASOSMCGains.default("regulation")
+    g = fc.ASOSMC.default_gains("regulation")
     assert (g.k11, g.k12, g.k21, g.k22) == (100.0, 95.0, 100.0, 150.0)
     assert (g.c1, g.c2, g.c3, g.c4, g.a12, g.a22) == (3.0, 2.0, 3.0, 2.0, 0.1, 0.1)
     np.testing.assert_array_equal(g.gamma, [10, 10, 10, 10, 100, 100, 10, 100])
-    assert fc.SMCGains.default("tracking").k1 == 100.0
-    m = fm.MPCGains.default("tracking")
+    assert fc.SMC.default_gains("tracking").k1 == 100.0
+    m = fm.MPC.default_gains("tracking")
     assert (m.np_, m.nc) == (10, 2)
     for ctrl in (fc.SMC, fc.SOSMC, fc.ASMC, fc.ASOSMC, fm.MPC):
         for task in TASKS:
@@ -70,25 +70,25 @@ def test_default_gains_are_the_papers():
 @pytest.mark.parametrize(
     "gains,change,field",
     [
-        (fc.SMCGains.default(), dict(k1=-1.0), "SMCGains.k1"),
-        (fc.SMCGains.default(), dict(c3=0.0), "SMCGains.c3"),
-        (fc.SMCGains.default(), dict(a12=1.0), "SMCGains.a12"),
+        (fc.SMC.default_gains(), dict(k1=-1.0), "SMCGains.k1"),
+        (fc.SMC.default_gains(), dict(c3=0.0), "SMCGains.c3"),
+        (fc.SMC.default_gains(), dict(a12=1.0), "SMCGains.a12"),
         (
-            fc.SMCGains.default(),
+            fc.SMC.default_gains(),
             dict(switching=Switching("smooth", 0.2)),
             "SMCGains.switching.kind",
         ),
-        (fc.SMCGains.default(), dict(switching=Switching("sat", 0.0)), "SMCGains.switching.eps"),
-        (fc.SOSMCGains.default(), dict(k22=0.0), "SOSMCGains.k22"),
-        (fc.ASMCGains.default(), dict(gamma=jnp.ones(7)), "ASMCGains.gamma"),
-        (fc.ASOSMCGains.default(), dict(gamma=-jnp.ones(8)), "ASOSMCGains.gamma"),
-        (fc.ASOSMCGains.default(), dict(estimate_init="guess"), "ASOSMCGains.estimate_init"),
-        (fc.ASOSMCGains.default(), dict(a22=1.0), "ASOSMCGains.a22"),
-        (fm.MPCGains.default(), dict(r=jnp.zeros(2)), "MPCGains.r"),
-        (fm.MPCGains.default(), dict(q=jnp.ones(3)), "MPCGains.q"),
-        (fm.MPCGains.default(), dict(nc=11), "MPCGains.nc"),
-        (fm.MPCGains.default(), dict(ts=0.0), "MPCGains.ts"),
-        (fm.MPCGains.default(), dict(preview="oracle"), "MPCGains.preview"),
+        (fc.SMC.default_gains(), dict(switching=Switching("sat", 0.0)), "SMCGains.switching.eps"),
+        (fc.SOSMC.default_gains(), dict(k22=0.0), "SOSMCGains.k22"),
+        (fc.ASMC.default_gains(), dict(gamma=jnp.ones(7)), "ASMCGains.gamma"),
+        (fc.ASOSMC.default_gains(), dict(gamma=-jnp.ones(8)), "ASOSMCGains.gamma"),
+        (fc.ASOSMC.default_gains(), dict(estimate_init="guess"), "ASOSMCGains.estimate_init"),
+        (fc.ASOSMC.default_gains(), dict(a22=1.0), "ASOSMCGains.a22"),
+        (fm.MPC.default_gains(), dict(r=jnp.zeros(2)), "MPCGains.r"),
+        (fm.MPC.default_gains(), dict(q=jnp.ones(3)), "MPCGains.q"),
+        (fm.MPC.default_gains(), dict(nc=11), "MPCGains.nc"),
+        (fm.MPC.default_gains(), dict(ts=0.0), "MPCGains.ts"),
+        (fm.MPC.default_gains(), dict(preview="oracle"), "MPCGains.preview"),
     ],
 )
 def test_validate_names_the_field(gains, change, field):
@@ -125,10 +125,10 @@ def test_laws_impose_the_reaching_dynamics(task):
         for _ in range(3):
             x = jnp.asarray(rng.normal(size=8) * 0.2)
             t = jnp.float64(rng.uniform(0, 3))
-            g = fc.SMCGains.default(task)
+            g = fc.SMC.default_gains(task)
             s, sdot, _, _ = _sdot(fc.SMC, g, p, fc.FlexState(), t, x, rp)
             np.testing.assert_allclose(sdot, -np.array([g.k1, g.k2]) * np.sign(s), rtol=1e-9)
-            g = fc.SOSMCGains.default(task)
+            g = fc.SOSMC.default_gains(task)
             z = jnp.asarray(rng.normal(size=2))
             s, sdot, _, new = _sdot(fc.SOSMC, g, p, fc.FlexState(z=z), t, x, rp)
             k1, k2 = np.array([g.k11, g.k21]), np.array([g.k12, g.k22])
@@ -176,7 +176,7 @@ def test_sliding_dynamics_are_stable(task):
     regulation gains stage 1 keeps a lightly damped 16 rad/s deflection mode (Re ≈ −0.05/s)."""
     with jax.enable_x64(True):
         p = fa.Params()
-        g = fc.SMCGains.default(task)
+        g = fc.SMC.default_gains(task)
         zero = fa.Reference(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
 
         def u_eq(x):
@@ -197,7 +197,7 @@ def test_sliding_dynamics_are_stable(task):
 def test_mpc_prediction_matrices_and_optimum():
     with jax.enable_x64(True):
         p = fa.Params()
-        g = fm.MPCGains.default().replace(q=jnp.array([1.0, 0.5, 2.0, 1.0]))
+        g = fm.MPC.default_gains().replace(q=jnp.array([1.0, 0.5, 2.0, 1.0]))
         A, B = (np.asarray(m) for m in fa.linear_model(p))
         Ad, Bd = (np.asarray(m) for m in jax.jit(fm.discretise, static_argnums=2)(A, B, g.ts))
         M = expm(np.block([[A, B], [np.zeros((2, 10))]]) * g.ts)

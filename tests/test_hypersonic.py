@@ -226,7 +226,7 @@ def test_vector_switching_is_safe_at_zero(kind):
 
 def _predictor_run(dt, t_final):
     """The predictor alone (eq. (13), sign switching, explicit Euler) on eq. (52)'s command."""
-    g = hc.FANNCGains.default()
+    g = hc.FANNC.default_gains()
     rp = hv.RefParams()
 
     def body(c, k):

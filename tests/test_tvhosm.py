@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from jaxsmc.controllers import tvhosm as tv
+from jaxsmc.controllers.error_system import OutputChain
 from jaxsmc.controllers.switching import Switching
 from jaxsmc.pytree import pytree_dataclass
 from jaxsmc.sim.rollout import simulate
@@ -196,7 +197,7 @@ def test_gains_validate_names_field_and_value():
         ).validate()
     with pytest.raises(ValueError, match="TVHOSMGains.switching.eps"):
         g.replace(switching=Switching(kind="sat", eps=-0.1)).validate()
-    with pytest.raises(ValueError, match="unknown TV-HOSM case"):
+    with pytest.raises(ValueError, match="unknown TV-HOSM task"):
         tv.default_gains("case3")
 
 
@@ -325,7 +326,7 @@ def _virtual_setup(m):
 
     def terms(model, t, y, ref, integral):
         ym = y.reshape(m, 4)
-        return jnp.stack([ym[:, 0], ym[:, 1], integral + ym[:, 2]], axis=1), None, None
+        return OutputChain(jnp.stack([ym[:, 0], ym[:, 1], integral + ym[:, 2]], axis=1))
 
     plant = Plant("virtual-chain", dynamics, error)
     ctrl = tv.make(terms, 3, virtual=True, name="tvhosm-virtual")

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import dataclasses
 
+from jaxsmc import scenarios as registry
 from jaxsmc.analysis.montecarlo import _differences, check_run_size, monte_carlo, prepare, study
 from jaxsmc.sim.dispersion import as_sampler
 from jaxsmc.sim.keys import check_seed
+from jaxsmc.sim.scenario import expect_scenario
 from jaxsmc.stats import paired_difference, paired_proportion_difference
 
 __all__ = ["compare", "Comparison"]
@@ -114,9 +116,7 @@ def compare(
     controller a scenario of its own (e.g. with its own gain overrides). ``on_result(mc)`` is
     called as each controller's result arrives (the command line prints it).
     """
-    from jaxsmc import scenarios as registry
-
-    sc = registry.get(scenario) if isinstance(scenario, str) else scenario
+    sc = expect_scenario(scenario)
     given = dict(scenarios or {})
     names = list(controllers) if controllers else list(given) or [c for c, _ in sc.controllers]
     for c in names:

@@ -25,7 +25,7 @@ from jaxsmc.sim import progress
 from jaxsmc.sim.batch import block_program, count_blocks, replay, run_batch
 from jaxsmc.sim.dispersion import Dispersion, FunctionSampler, as_sampler, lost_settings
 from jaxsmc.sim.keys import check_seed, seed_key
-from jaxsmc.sim.scenario import Scenario
+from jaxsmc.sim.scenario import Scenario, expect_scenario
 from jaxsmc.stats import describe, wilson_interval
 from jaxsmc.storage import LOCK, ResultsFolderError, folder_lock, read_json, write_atomic
 from jaxsmc.version import versions
@@ -520,7 +520,7 @@ def monte_carlo(
     metrics=None,
     devices=None,
 ) -> MonteCarloResult:
-    """Run ``n`` dispersed samples of ``scenario`` (a Scenario or a registered name).
+    """Run ``n`` dispersed samples of ``scenario`` (a Scenario: ``js.scenarios.get(name)``).
 
     ``sampler`` defaults to the scenario's registered dispersions. Results depend only on
     (scenario, sampler, seed) per sample: not on ``chunk_size``, ``devices`` or interruptions.
@@ -535,11 +535,7 @@ def monte_carlo(
     the chunks c with c mod P = p, all processes wait at a barrier, then every process merges
     all chunks in index order, so each holds the full result, identical to a one-process run.
     """
-    sc = scenarios.get(scenario) if isinstance(scenario, str) else scenario
-    if not isinstance(sc, Scenario):
-        raise ValueError(
-            f"scenario must be a Scenario or a registered name, got {type(scenario).__name__}"
-        )
+    sc = expect_scenario(scenario)
     n, chunk_size = check_run_size(n, chunk_size)
     seed = check_seed(seed)
     sampler = as_sampler(sampler if sampler is not None else scenarios.sampler(sc.name))

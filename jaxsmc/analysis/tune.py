@@ -120,7 +120,7 @@ from jaxsmc.pytree import state_dtype
 from jaxsmc.sim.dispersion import as_sampler
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.limit_state import limit_state
-from jaxsmc.sim.scenario import Scenario
+from jaxsmc.sim.scenario import Scenario, expect_scenario
 from jaxsmc.storage import (
     LOCK,
     ResultsFolderError,
@@ -294,9 +294,7 @@ def tune(
     ``baseline_rollouts``: the baseline's budget (default: the tuner's rollouts).
     """
     # -- every argument is checked before the first rollout ------------------------------------
-    sc = registry.get(scenario) if isinstance(scenario, str) else scenario
-    if not isinstance(sc, Scenario):
-        raise ValueError(f"scenario must be a Scenario or a name, got {type(scenario).__name__}")
+    sc = expect_scenario(scenario)
     n_train = _check_int("n_train (--samples)", n_train, 2)
     n_val = _check_int("n_val (--val-samples)", n_val, 2)
     steps = _check_int("steps (--steps)", steps, 1)

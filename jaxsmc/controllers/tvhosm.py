@@ -56,6 +56,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsmc.controllers.error_system import OutputChain
 from jaxsmc.controllers.switching import Switching, switch
 from jaxsmc.pytree import check_choice, check_positive, pytree_dataclass, static_field
 from jaxsmc.sim.system import Controller
@@ -75,15 +76,15 @@ __all__ = [
     "default_gains",
     "default_switching",
     "BOUNDARY_LAYER",
-    "CASES",
+    "TASKS",
     "make",
     "make_chain",
 ]
 
 #: Width of the paper's boundary layer, sat(s/0.01) (§4.1), in the units of s.
 BOUNDARY_LAYER = 0.01
-#: The paper's two gain sets (§4.2).
-CASES = ("case1", "case2")
+#: The paper's two gain sets (§4.2), by task (the word every controller uses for its variants).
+TASKS = ("case1", "case2")
 
 
 def _check_order(r) -> int:
@@ -331,7 +332,7 @@ def default_switching() -> Switching:
     return Switching(kind="sat", eps=BOUNDARY_LAYER)
 
 
-def default_gains(case: str = "case1", tf: float | None = None) -> TVHOSMGains:
+def default_gains(task: str = "case1", tf: float | None = None) -> TVHOSMGains:
     """The paper's gains (§4.2), three channels (α, β, σ).
 
     ``"case1"``: r = 2, tf = 2 s, G = 15, c = (5, 1) on every channel: the paper prints
@@ -339,8 +340,8 @@ def default_gains(case: str = "case1", tf: float | None = None) -> TVHOSMGains:
     kept (MODELS.md decision). ``"case2"`` (virtual control): r = 3, tf = 2 s (the paper also
     runs 5 and 10: pass ``tf``), G = 20, c1 = [200, 50, 1], c2 = [300, 50, 1], c3 = [400, 50, 1].
     """
-    check_choice("TV-HOSM case", case, CASES)
-    if case == "case1":
+    check_choice("TV-HOSM task", task, TASKS)
+    if task == "case1":
         c, g, r = np.tile([5.0, 1.0], (3, 1)), 15.0, 2
     else:
         c, g, r = np.array([[200.0, 50.0, 1.0], [300.0, 50.0, 1.0], [400.0, 50.0, 1.0]]), 20.0, 3
@@ -365,10 +366,11 @@ def make(
 ) -> Controller:
     """A ``Controller`` (``uses_clock``) running the TV-HOSM law on a plant's error system.
 
-    ``terms_fn(model, t, y, ref, integral) -> (xi, a_n, b_n)``: the measured ξ (channels × r:
+    ``terms_fn(model, t, y, ref, integral) -> OutputChain``: the measured ξ (channels × r:
     output error and its derivatives 0..r−1), the nominal A_n (channels; None: 0) and B_n
-    (channels × channels; None: I) of y^(r) = A_n + B_n u (eq. (28)); ``integral`` is the
-    integrated virtual control (None unless ``virtual``), which ξ_(r−1) and A_n may depend on.
+    (channels × channels; None: I) of y^(r) = A_n + B_n u (eq. (28),
+    ``jaxsmc.controllers.error_system.OutputChain``); ``integral`` is the integrated virtual
+    control (None unless ``virtual``), which ξ_(r−1) and A_n may depend on.
 
     - ``virtual`` False (case 1): the plant input is u = B_n⁻¹(−A_n + u_s), or
       ``apply(model, t, y, ref, u)`` when given.
@@ -383,8 +385,8 @@ def make(
     r = _check_order(r)
 
     def _terms(gains, model, t, y, ref, integral):
-        xi, a_n, b_n = terms_fn(model, t, y, ref, integral)
-        return jnp.reshape(xi, (gains.channels, r)), a_n, b_n
+        chain = terms_fn(model, t, y, ref, integral)
+        return jnp.reshape(chain.xi, (gains.channels, r)), chain.drift, chain.gain
 
     def init(gains, model, t0, y0, ref0, *, clock):
         dtype = jnp.result_type(jnp.asarray(y0).dtype, float)
@@ -449,7 +451,7 @@ def make_chain(channels: int, r: int) -> Controller:
     def terms(model, t, y, ref, integral):
         refm = jnp.broadcast_to(jnp.asarray(ref, y.dtype).reshape(-1), (channels * (r + 1),))
         refm = refm.reshape(channels, r + 1)
-        return y.reshape(channels, r) - refm[:, :r], -refm[:, r], None
+        return OutputChain(y.reshape(channels, r) - refm[:, :r], drift=-refm[:, r])
 
     return make(
         terms,

@@ -29,7 +29,7 @@ from jaxsmc.pytree import (
 )
 from jaxsmc.sim.system import Controller, Plant
 
-__all__ = ["Scenario", "INTEGRATORS"]
+__all__ = ["Scenario", "INTEGRATORS", "expect_scenario"]
 
 INTEGRATORS = ("rk4", "euler")
 
@@ -48,8 +48,11 @@ class Scenario:
     ``dt``; None: every step), ``integrator`` ('rk4' | 'euler'), ``controllers`` (the names this
     plant accepts, mapped to their Controller), ``task`` (selects default gains, e.g. 'regulation'),
     ``success`` (a callable ``metrics dict -> bool array``, the per-scenario success criterion) and
-    ``success_text`` (that criterion in words, for reports) and ``metrics`` (the streaming metrics
-    this scenario accumulates; None: ``jaxsmc.metrics.DEFAULT_METRICS``).
+    ``success_text`` (that criterion in words, for reports), ``margin`` (the criterion's signed
+    distance, a traceable ``metrics dict -> float array``: > 0 where ``success`` holds, ≤ 0 where
+    it fails, continuous, so that rare-event levels can be set on it; None: no margin) and
+    ``metrics`` (the streaming metrics this scenario accumulates; None:
+    ``jaxsmc.metrics.DEFAULT_METRICS``).
     """
 
     params: Any
@@ -69,6 +72,7 @@ class Scenario:
     task: str = static_field("")
     success: Callable[..., Any] | None = static_field(None)
     success_text: str = static_field("")
+    margin: Callable[..., Any] | None = static_field(None)
     metrics: tuple | None = static_field(None)
     sensor_noise: Any = None
     noise_key: Any = dataclasses.field(default_factory=lambda: np.zeros(2, np.uint32))
@@ -115,13 +119,14 @@ class Scenario:
 
     def core(self) -> Scenario:
         """The scenario as compiled code sees it: the host-side study metadata (``name``,
-        ``controllers``, ``task``, ``success``, ``success_text``), which no rollout reads, blanked.
+        ``controllers``, ``task``, ``success``, ``success_text``, ``margin``), which no rollout
+        reads, blanked.
 
         Every jitted entry point takes ``sc.core()``, so renaming a scenario or passing a fresh
         ``success`` function never recompiles a rollout.
         """
         return dataclasses.replace(
-            self, name="", controllers=(), task="", success=None, success_text=""
+            self, name="", controllers=(), task="", success=None, success_text="", margin=None
         )
 
     def validate(self) -> Scenario:
@@ -295,3 +300,15 @@ class Scenario:
                         "it would be inf; give a smaller value, or run in float64 "
                         "(Scenario.astype(jnp.float64) under jax.enable_x64)"
                     )
+
+
+def expect_scenario(obj, field: str = "scenario") -> Scenario:
+    """``obj`` itself when it is a Scenario. The analyses take a Scenario, never a name: names are
+    resolved at the edge (``js.scenarios.get``, the command line, ``js.run_study``)."""
+    if isinstance(obj, Scenario):
+        return obj
+    got = repr(obj) if isinstance(obj, str) else type(obj).__name__
+    raise TypeError(
+        f"{field} must be a Scenario, got {got}: js.scenarios.get(NAME, **settings) makes one "
+        "from a registered name"
+    )

@@ -137,17 +137,17 @@ class SMCGains(_Surface):
     k2: float
     switching: Switching = Switching()
 
-    @classmethod
-    def default(cls, task="regulation") -> SMCGains:
-        _check_task(task)
-        return cls(**_SURFACE[task], **_K[task], switching=Switching("sign", EPS))
-
     def validate(self):
         self._validate_surface()
         check_positive("SMCGains.k1", self.k1)
         check_positive("SMCGains.k2", self.k2)
         _validate_switching(self)
         return self
+
+
+def _smc_defaults(task="regulation") -> SMCGains:
+    _check_task(task)
+    return SMCGains(**_SURFACE[task], **_K[task], switching=Switching("sign", EPS))
 
 
 @pytree_dataclass
@@ -163,17 +163,17 @@ class SOSMCGains(_Surface):
     k22: float
     switching: Switching = Switching()
 
-    @classmethod
-    def default(cls, task="regulation") -> SOSMCGains:
-        _check_task(task)
-        return cls(**_SURFACE[task], **_K_STA[task], switching=Switching("sign", EPS))
-
     def validate(self):
         self._validate_surface()
         for f in ("k11", "k12", "k21", "k22"):
             check_positive(f"SOSMCGains.{f}", getattr(self, f))
         _validate_switching(self)
         return self
+
+
+def _sosmc_defaults(task="regulation") -> SOSMCGains:
+    _check_task(task)
+    return SOSMCGains(**_SURFACE[task], **_K_STA[task], switching=Switching("sign", EPS))
 
 
 @pytree_dataclass
@@ -187,13 +187,6 @@ class ASMCGains(_Surface):
     estimate_init: str = static_field("zero")
     switching: Switching = Switching()
 
-    @classmethod
-    def default(cls, task="regulation") -> ASMCGains:
-        _check_task(task)
-        return cls(
-            **_SURFACE[task], **_K[task], gamma=jnp.array(_GAMMA), switching=Switching("sign", EPS)
-        )
-
     def validate(self):
         self._validate_surface()
         check_positive("ASMCGains.k1", self.k1)
@@ -201,6 +194,13 @@ class ASMCGains(_Surface):
         _validate_gamma(self)
         _validate_switching(self)
         return self
+
+
+def _asmc_defaults(task="regulation") -> ASMCGains:
+    _check_task(task)
+    return ASMCGains(
+        **_SURFACE[task], **_K[task], gamma=jnp.array(_GAMMA), switching=Switching("sign", EPS)
+    )
 
 
 @pytree_dataclass
@@ -218,16 +218,6 @@ class ASOSMCGains(_Surface):
     estimate_init: str = static_field("zero")
     switching: Switching = Switching()
 
-    @classmethod
-    def default(cls, task="regulation") -> ASOSMCGains:
-        _check_task(task)
-        return cls(
-            **_SURFACE[task],
-            **_K_STA[task],
-            gamma=jnp.array(_GAMMA),
-            switching=Switching("sign", EPS),
-        )
-
     def validate(self):
         self._validate_surface()
         for f in ("k11", "k12", "k21", "k22"):
@@ -235,6 +225,16 @@ class ASOSMCGains(_Surface):
         _validate_gamma(self)
         _validate_switching(self)
         return self
+
+
+def _asosmc_defaults(task="regulation") -> ASOSMCGains:
+    _check_task(task)
+    return ASOSMCGains(
+        **_SURFACE[task],
+        **_K_STA[task],
+        gamma=jnp.array(_GAMMA),
+        switching=Switching("sign", EPS),
+    )
 
 
 @pytree_dataclass
@@ -397,7 +397,7 @@ SMC = Controller(
     _smc_init,
     _smc_step,
     SMCGains,
-    SMCGains.default,
+    _smc_defaults,
     _smc_surface,
     "first-order sliding mode, eqs. (15)-(16), (33) of paper D",
 )
@@ -406,7 +406,7 @@ SOSMC = Controller(
     _sosmc_init,
     _sosmc_step,
     SOSMCGains,
-    SOSMCGains.default,
+    _sosmc_defaults,
     _smc_surface,
     "second-order (super-twisting) sliding mode, eqs. (17)-(19) of paper D",
 )
@@ -431,7 +431,7 @@ ASMC = Controller(
     _asmc_init,
     _asmc_step,
     ASMCGains,
-    ASMCGains.default,
+    _asmc_defaults,
     _adaptive_surface,
     "adaptive sliding mode, eqs. (20)-(21), (37), (38) of paper D",
     signals=_bhat_signals,
@@ -441,7 +441,7 @@ ASOSMC = Controller(
     _asosmc_init,
     _asosmc_step,
     ASOSMCGains,
-    ASOSMCGains.default,
+    _asosmc_defaults,
     _adaptive_surface,
     "adaptive second-order sliding mode, eqs. (22)-(23), (38) of paper D",
     signals=_asosmc_signals,

@@ -79,11 +79,6 @@ class MPCGains:
     nc: int = static_field(2)
     preview: str = static_field("setpoint")
 
-    @classmethod
-    def default(cls, task="regulation") -> MPCGains:
-        check_choice("task", task, TASKS)
-        return cls(q=jnp.ones((4,)), r=jnp.full((2,), 1e-3))
-
     def validate(self):
         check_shape("MPCGains.q", self.q, (4,))
         check_shape("MPCGains.r", self.r, (2,))
@@ -97,6 +92,11 @@ class MPCGains:
                 f"MPCGains.nc must be an integer, 1 <= nc <= np_ ({self.np_!r}), got {self.nc!r}"
             )
         return self
+
+
+def _mpc_defaults(task="regulation") -> MPCGains:
+    check_choice("task", task, TASKS)
+    return MPCGains(q=jnp.ones((4,)), r=jnp.full((2,), 1e-3))
 
 
 @pytree_dataclass
@@ -198,7 +198,7 @@ MPC_SAMPLE = Controller(
     _init,
     _step,
     MPCGains,
-    MPCGains.default,
+    _mpc_defaults,
     None,
     "one sample of the incremental-model MPC, eqs. (42)-(46) of paper D",
 )

@@ -34,6 +34,7 @@ __all__ = [
     "tracking",
     "sample",
     "success",
+    "margin",
     "DISPERSED",
     "SPREAD",
     "DIST_AMP_MAX",
@@ -67,6 +68,13 @@ def success(metrics):
     return (mae[..., 0] < MAE_BOUND) & (mae[..., 2] < MAE_BOUND)
 
 
+def margin(metrics):
+    """``success``'s signed distance: min over the two drive angles of (bound − MAE)/bound, > 0
+    exactly where ``success`` holds (b − x and its quotient by b > 0 keep the sign of b − x)."""
+    mae = metrics["mae"]
+    return jnp.minimum(MAE_BOUND - mae[..., 0], MAE_BOUND - mae[..., 2]) / MAE_BOUND
+
+
 def _scenario(name, task, x0, ref_params) -> Scenario:
     return Scenario(
         params=Params(),
@@ -85,6 +93,7 @@ def _scenario(name, task, x0, ref_params) -> Scenario:
         controllers=CONTROLLERS,
         task=task,
         success=success,
+        margin=margin,
         success_text=SUCCESS_TEXT,
     )
 

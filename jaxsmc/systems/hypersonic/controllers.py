@@ -266,17 +266,17 @@ class FANNCGains(_NNGains):
     k22: float = 10.0
     switching: Switching = Switching()
 
-    @classmethod
-    def default(cls, task: str = "evasion") -> FANNCGains:
-        _check_task(task)
-        return cls(**_nn_defaults(), switching=Switching("sign", EPS))
-
     def validate(self) -> FANNCGains:
         self._validate_nn()
         for f in ("Tp", "k11", "k12", "k21", "k22"):
             check_positive(f"FANNCGains.{f}", getattr(self, f))
         self.switching.validate("FANNCGains.switching")
         return self
+
+
+def _fannc_defaults(task: str = "evasion") -> FANNCGains:
+    _check_task(task)
+    return FANNCGains(**_nn_defaults(), switching=Switching("sign", EPS))
 
 
 @pytree_dataclass
@@ -286,15 +286,15 @@ class ANNCGains(_NNGains):
 
     command_rate: str = static_field("none")
 
-    @classmethod
-    def default(cls, task: str = "evasion") -> ANNCGains:
-        _check_task(task)
-        return cls(**_nn_defaults())
-
     def validate(self) -> ANNCGains:
         self._validate_nn()
         check_choice("ANNCGains.command_rate", self.command_rate, ("none", "exact"))
         return self
+
+
+def _annc_defaults(task: str = "evasion") -> ANNCGains:
+    _check_task(task)
+    return ANNCGains(**_nn_defaults())
 
 
 @pytree_dataclass
@@ -318,22 +318,22 @@ class MRACGains:
     filter_wn: float
     filter_zeta: float
 
-    @classmethod
-    def default(cls, task: str = "evasion") -> MRACGains:
-        """The paper's k1, k2, Γ = 5, σ = 3 (the same as FANNC's); a_m = k1."""
-        _check_task(task)
-        nn = _nn_defaults()
-        keep = {k: nn[k] for k in ("k1", "k2", "scale_eta", "scale_omega", "filter_wn")}
-        keep["filter_zeta"] = nn["filter_zeta"]
-        for a in _ADAPT_MRAC:
-            keep[f"gamma_{a}"] = nn[f"gamma_{a}"]
-            keep[f"sigma_{a}"] = nn[f"sigma_{a}"]
-        return cls(am=nn["k1"], **keep)
-
     def validate(self) -> MRACGains:
         _check_common(self, _ADAPT_MRAC)
         check_positive("MRACGains.am", self.am)
         return self
+
+
+def _mrac_defaults(task: str = "evasion") -> MRACGains:
+    """The paper's k1, k2, Γ = 5, σ = 3 (the same as FANNC's); a_m = k1."""
+    _check_task(task)
+    nn = _nn_defaults()
+    keep = {k: nn[k] for k in ("k1", "k2", "scale_eta", "scale_omega", "filter_wn")}
+    keep["filter_zeta"] = nn["filter_zeta"]
+    for a in _ADAPT_MRAC:
+        keep[f"gamma_{a}"] = nn[f"gamma_{a}"]
+        keep[f"sigma_{a}"] = nn[f"sigma_{a}"]
+    return MRACGains(am=nn["k1"], **keep)
 
 
 # -- state ---------------------------------------------------------------------------------------
@@ -591,7 +591,7 @@ FANNC = Controller(
     _nn_init("fannc"),
     _nn_step("fannc"),
     FANNCGains,
-    FANNCGains.default,
+    _fannc_defaults,
     description="fast adaptive NN control with a super-twisting predictor, eqs. (13)-(43) of "
     "paper B",
     signals=_nn_signals,
@@ -601,7 +601,7 @@ ANNC = Controller(
     _nn_init("annc"),
     _nn_step("annc"),
     ANNCGains,
-    ANNCGains.default,
+    _annc_defaults,
     description="adaptive NN control (FANNC without the predictor), paper B",
     signals=_nn_signals,
 )
@@ -610,7 +610,7 @@ MRAC = Controller(
     _mrac_init,
     _mrac_step,
     MRACGains,
-    MRACGains.default,
+    _mrac_defaults,
     description="Lyapunov model-reference adaptive control of the same two-loop structure "
     "(paper B's comparison; our equations)",
     signals=_mrac_signals,

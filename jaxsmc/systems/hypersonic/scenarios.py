@@ -36,6 +36,7 @@ __all__ = [
     "PEAK_BOUND_DEG",
     "SUCCESS_TEXT",
     "success",
+    "margin",
     "case",
     "DISPERSIONS",
 ]
@@ -80,6 +81,16 @@ def success(metrics):
     return mae_ok & peak_ok
 
 
+def margin(metrics):
+    """``success``'s signed distance: the smallest of (bound − MAE)/bound and (bound − peak)/bound
+    over the channels, > 0 exactly where ``success`` holds."""
+    mae, peak = math.radians(MAE_BOUND_DEG), math.radians(PEAK_BOUND_DEG)
+    return jnp.minimum(
+        jnp.min(mae - metrics["mae"], axis=-1) / mae,
+        jnp.min(peak - metrics["peak"], axis=-1) / peak,
+    )
+
+
 def case(n: int) -> Scenario:
     """The nominal scenario of uncertainty case ``n`` (1, 2 or 3)."""
     values = {k: jnp.asarray(v, dtype=float) for k, v in CASES[n].items()}
@@ -100,6 +111,7 @@ def case(n: int) -> Scenario:
         controllers=CONTROLLERS,
         task=TASK,
         success=success,
+        margin=margin,
         success_text=SUCCESS_TEXT,
     )
 

@@ -40,6 +40,7 @@ __all__ = [
     "check",
     "sample",
     "success",
+    "margin",
 ]
 
 TASK = "launch-vehicle"
@@ -72,6 +73,13 @@ def success(metrics):
     return jnp.all(metrics["peak"] < math.radians(SUCCESS_DEG), axis=-1)
 
 
+def margin(metrics):
+    """``success``'s signed distance: min over the axes of (bound − peak)/bound, > 0 exactly
+    where ``success`` holds."""
+    bound = math.radians(SUCCESS_DEG)
+    return jnp.min(bound - metrics["peak"], axis=-1) / bound
+
+
 def _scenario(name: str, faults: lv.FaultSchedule) -> Scenario:
     ctrl = dict(CONTROLLERS)["adaptive-sta"]
     rp = lv.ReferenceParams()
@@ -92,6 +100,7 @@ def _scenario(name: str, faults: lv.FaultSchedule) -> Scenario:
         controllers=CONTROLLERS,
         task=TASK,
         success=success,
+        margin=margin,
         success_text=f"no divergence and peak |attitude error| < {SUCCESS_DEG} deg on every axis",
     )
 

@@ -37,10 +37,10 @@ from jaxsmc.pytree import check_choice, check_positive, pytree_dataclass, static
 from jaxsmc.sim.system import Controller
 from jaxsmc.systems.reentry import plant as reentry
 
-__all__ = ["AttitudeGains", "AttitudeState", "default_gains", "CASE_TF", "ATTITUDE"]
+__all__ = ["AttitudeGains", "AttitudeState", "default_gains", "TASK_TF", "ATTITUDE"]
 
-#: Convergence times the paper runs per case (§4.2).
-CASE_TF = {"case1": (2.0,), "case2": (2.0, 5.0, 10.0)}
+#: Convergence times the paper runs per task (its cases 1 and 2, §4.2).
+TASK_TF = {"case1": (2.0,), "case2": (2.0, 5.0, 10.0)}
 
 
 @pytree_dataclass
@@ -87,10 +87,10 @@ class AttitudeState:
     started: Any = False
 
 
-def default_gains(case: str = "case1", tf: float | None = None) -> AttitudeGains:
-    """The paper's gains (§4.2) for ``case`` ("case1": r = 2; "case2": r = 3), tf default 2 s."""
-    check_choice("rlv attitude case", case, tuple(CASE_TF))
-    g = tvhosm.default_gains(case, tf)
+def default_gains(task: str = "case1", tf: float | None = None) -> AttitudeGains:
+    """The paper's gains (§4.2) for ``task`` ("case1": r = 2; "case2": r = 3), tf default 2 s."""
+    check_choice("rlv attitude task", task, tuple(TASK_TF))
+    g = tvhosm.default_gains(task, tf)
     return AttitudeGains(c=g.c, G=g.G, tf=g.tf, switching=g.switching, r=g.r)
 
 

@@ -53,6 +53,7 @@ __all__ = [
     "TAEM_BOX",
     "SUCCESS_TEXT",
     "success",
+    "margin",
     "guidance_table",
     "case",
     "DISPERSIONS",
@@ -158,11 +159,29 @@ METRICS = (
 def success(metrics):
     """``SUCCESS_TEXT``: no divergence is checked by the caller; terminal miss in ``TAEM_BOX`` and
     every path peak within its limit (metrics may be batched)."""
-    term = np.abs(np.asarray(metrics["terminal"]))
-    ok = np.all(term < np.asarray(TAEM_BOX), axis=-1)
+    miss = jnp.abs(jnp.asarray(metrics["terminal"]))
+    ok = jnp.all(miss < _box(miss), axis=-1)
     for key, limit in zip(PATH_SIGNALS, rv.PATH_LIMITS.values()):
-        ok &= np.asarray(metrics[f"peak_{key}"]) <= limit
+        ok &= jnp.asarray(metrics[f"peak_{key}"]) <= limit
     return ok
+
+
+def _box(miss):
+    """TAEM_BOX in the metrics' precision (as every bound is compared), against miss (..., 3)."""
+    return jnp.asarray(TAEM_BOX, miss.dtype).reshape((1,) * (miss.ndim - 1) + (-1,))
+
+
+def margin(metrics):
+    """``success``'s signed distance (traceable): the smallest of (box − |miss|)/box over the
+    terminal components and (limit − peak)/limit over the path limits; > 0 where ``success``
+    holds, and ≤ 0 where it fails but for a path peak exactly at its limit (margin 0, which
+    ``success`` accepts)."""
+    miss = jnp.abs(jnp.asarray(metrics["terminal"]))
+    box = _box(miss)
+    m = jnp.min((box - miss) / box, axis=-1)
+    for key, limit in zip(PATH_SIGNALS, rv.PATH_LIMITS.values()):
+        m = jnp.minimum(m, (limit - jnp.asarray(metrics[f"peak_{key}"])) / limit)
+    return m
 
 
 def _table(step: float) -> tuple:
@@ -216,6 +235,7 @@ def case(name: str) -> Scenario:
         controllers=CONTROLLERS,
         task=task,
         success=success,
+        margin=margin,
         success_text=SUCCESS_TEXT,
         metrics=METRICS,
     )
