@@ -10,8 +10,9 @@ st = js.run_study(sc, n=1024, seed=0, out="runs/arm", controllers=["smc", "asosm
 
 from jaxsmc import extend, scenarios
 from jaxsmc.analysis.compare import Comparison, compare
+from jaxsmc.analysis.failure import failure_probability
 from jaxsmc.analysis.montecarlo import MonteCarloResult, monte_carlo
-from jaxsmc.analysis.reliability import FailureProbability, failure_probability
+from jaxsmc.analysis.reliability import FailureProbability
 from jaxsmc.analysis.sensitivity import sensitivity
 from jaxsmc.analysis.tune import tune
 from jaxsmc.analysis.worstcase import worst_case

@@ -145,7 +145,17 @@ def test_subset_simulation_on_a_linear_limit_state(dim, p):
     _check_repeats(subset_repeats(jax.vmap(g), dim, 1000), p, f"subset {dim}-d P={p:g}")
 
 
-@pytest.mark.parametrize("dim,p", [pytest.param(50, 1e-6, id="50-1e-6"),
+#: The gradient proposal's chains mix more slowly across levels than Au & Beck's CoV (levels
+#: uncorrelated) assumes: from six levels on its interval undercovers (85 % measured at 50-d,
+#: 1e-6), which docs/robustness.md says; kept at the 90 % bar as a strict xfail.
+GRADIENT_SHORT = pytest.mark.xfail(
+    strict=True, reason="gradient proposal, 6 levels: coverage 85 % (levels taken uncorrelated)"
+)
+
+
+@pytest.mark.parametrize("dim,p", [pytest.param(50, 1e-4, id="50-1e-4"),
+                                   pytest.param(50, 1e-6, id="50-1e-6",
+                                                marks=[pytest.mark.slow, GRADIENT_SHORT]),
                                    pytest.param(200, 1e-8, id="200-1e-8",
                                                 marks=[pytest.mark.slow, SHORT])])  # fmt: skip
 def test_subset_simulation_with_the_gradient_proposal(dim, p):
@@ -153,10 +163,7 @@ def test_subset_simulation_with_the_gradient_proposal(dim, p):
     g, _ = linear(dim, p)
     G, VG = jax.vmap(g), jax.vmap(jax.value_and_grad(g))
     res = subset_repeats(G, dim, 1000, proposal="gradient", VG=VG)
-    # Its chains mix more slowly across levels than Au & Beck's CoV (levels uncorrelated)
-    # assumes: the interval undercovers (measured 85 % here), which docs/robustness.md says;
-    # the mean and the spread below brute force's hold as for "mmh".
-    _check_repeats(res, p, f"subset (gradient proposal) {dim}-d P={p:g}", coverage=0.80)
+    _check_repeats(res, p, f"subset (gradient proposal) {dim}-d P={p:g}")
 
 
 @pytest.mark.parametrize("dim,p", IS_CASES)

@@ -33,8 +33,8 @@ Methods (the numbers each reports are those of ``FailureProbability``):
   ½|u|² + c|g|) from the origin and from ``starts`` random points on a sphere of radius
   ``start_radius``: the iterations run on the host, every start's trial point in one batched
   evaluation; converged points with g ≈ 0 are the design points, distinct ones kept (farther
-  apart than 1 % of their β). β_i = |u*_i|, p = Σ_i Φ(−β_i) (first order, the series system of
-  the design points: exact for one linear limit state). No sampling interval.
+  apart than 10 % of their β, ``DISTINCT``). β_i = |u*_i|, p = Σ_i Φ(−β_i) (first order, the
+  series system of the design points: exact for one linear limit state). No sampling interval.
 - ``"importance"``: FORM's design points, then n samples from the mixture of N(u*_i, I) weighted
   by Φ(−β_i); exact likelihood-ratio weights φ(u)/q(u) (log space), p the weighted mean of the
   failure indicator, CoV and a 95 % normal (CLT) interval from its sample variance, ESS the Kish
@@ -86,6 +86,8 @@ PROPOSALS = ("mmh", "gradient")
 
 Z95 = 1.959963984540054
 TARGET_ACCEPTANCE = 0.4
+#: Design points nearer each other than this × β are one (a closed loop converges to ~1e-2).
+DISTINCT = 0.1
 TANGENT_STEP = 2.0  # the gradient proposal's step along the surface, relative to its step along ∇g
 _OK, _STUCK, _MAX_LEVELS, _ALL_NAN = 0, 1, 2, 3
 
@@ -107,7 +109,17 @@ class FailureProbability:
     it was made: ``ci_method``), its coefficient of variation ``cov``, the limit-state evaluations
     ``calls``; subset simulation's ``levels`` (per level: threshold, conditional probability,
     acceptance rate, γ); FORM's and importance sampling's ``beta`` (k,) and ``design_points``
-    (k, d), nearest first; importance sampling's ``ess``. nan where a method has no such number."""
+    (k, d), nearest first; importance sampling's ``ess``; ``failure_point`` (d,): the most
+    probable failing point found (FORM and importance sampling: the nearest design point; subset
+    simulation: the failing sample of the last level nearest the origin). nan where a method has
+    no such number.
+
+    A scenario's result (``jaxsmc.analysis.failure``) also names what it is about: ``scenario``,
+    ``controller``, ``fail`` (the failure in words), ``inputs`` (the dispersion's input names, one
+    per coordinate), ``nominal`` (their nominal values), ``design_values`` (k, d) and
+    ``failure_values`` (d,) (the points above as input values) and ``conditioned`` (the discrete
+    inputs held fixed: the probability is conditional on them); ``replay()`` reruns the failure
+    point's closed loop."""
 
     method: str
     p: float
@@ -123,6 +135,17 @@ class FailureProbability:
     design_points: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0)))
     ess: float = float("nan")
     options: dict = dataclasses.field(default_factory=dict)
+    failure_point: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    scenario: str = ""
+    controller: str = ""
+    fail: str = ""
+    inputs: tuple = ()
+    nominal: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    design_values: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0)))
+    failure_values: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    conditioned: dict = dataclasses.field(default_factory=dict)
+    #: (scenario, dispersion, seed) of a scenario's result made in this process: ``replay``
+    source: tuple | None = dataclasses.field(default=None, repr=False)
 
     @property
     def mc_equivalent(self) -> float:
@@ -149,6 +172,15 @@ class FailureProbability:
             "ess": _num(self.ess),
             "mc_equivalent": _num(self.mc_equivalent),
             "options": dict(self.options),
+            "failure_point": [float(x) for x in np.asarray(self.failure_point)],
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "fail": self.fail,
+            "inputs": list(self.inputs),
+            "nominal": [float(x) for x in np.asarray(self.nominal)],
+            "design_values": np.asarray(self.design_values, float).tolist(),
+            "failure_values": [float(x) for x in np.asarray(self.failure_values)],
+            "conditioned": dict(self.conditioned),
         }
 
     def save(self, path) -> Path:
@@ -177,12 +209,71 @@ class FailureProbability:
             design_points=dp.reshape(len(d["beta"]), -1) if dp.size else np.zeros((0, 0)),
             ess=_unnum(d["ess"]),
             options=dict(d["options"]),
+            failure_point=np.asarray(d.get("failure_point", []), float),
+            scenario=d.get("scenario", ""),
+            controller=d.get("controller", ""),
+            fail=d.get("fail", ""),
+            inputs=tuple(d.get("inputs", ())),
+            nominal=np.asarray(d.get("nominal", []), float),
+            design_values=np.asarray(d.get("design_values", []), float).reshape(len(d["beta"]), -1)
+            if d.get("design_values")
+            else np.zeros((0, 0)),
+            failure_values=np.asarray(d.get("failure_values", []), float),
+            conditioned=dict(d.get("conditioned", {})),
         )
+
+    def _largest(self, u, k: int = 3) -> str:
+        """The k coordinates of u farthest from 0, by input name and value where named."""
+        big = sorted(np.argsort(-np.abs(u), kind="stable")[:k])
+        if len(self.inputs) == len(u):
+            vals = self._values_of(u)
+            return ", ".join(
+                f"{self.inputs[j]} = {vals[j]:.4g} (nominal {self.nominal[j]:.4g}, u = {u[j]:+.2f})"
+                for j in big
+            )
+        return ", ".join(f"u[{j}] = {u[j]:+.3f}" for j in big)
+
+    def _values_of(self, u):
+        """Input values of a point u: the one stored for it (design or failure point)."""
+        for pts, vals in ((self.design_points, self.design_values),
+                          ([self.failure_point], [self.failure_values])):  # fmt: skip
+            for p, v in zip(np.asarray(pts), np.asarray(vals)):
+                if len(v) == len(u) and np.array_equal(p, u):
+                    return v
+        return np.full(len(u), np.nan)
+
+    def replay(self, which: str | int = "failure", log_every: int | None = 1):
+        """The logged closed loop (a ``Trajectory``) at the failure point (``"failure"``) or at
+        design point ``which`` (an index), of a scenario's result made in this process."""
+        if self.source is None:
+            raise ValueError(
+                "replay needs the scenario this result was computed on: only a result "
+                "failure_probability returned in this process has it (a loaded one does not)"
+            )
+        from jaxsmc.analysis.failure import replay_point
+
+        if which == "failure":
+            u = np.asarray(self.failure_point)
+        elif isinstance(which, (int, np.integer)) and 0 <= which < len(self.beta):
+            u = np.asarray(self.design_points)[which]
+        else:
+            raise ValueError(
+                f"replay: 'failure' or a design point 0..{len(self.beta) - 1}, got {which!r}"
+            )
+        if not (u.size and np.all(np.isfinite(u))):
+            raise ValueError(f"replay: this result has no {which} point")
+        return replay_point(*self.source, u, log_every=log_every)
 
     def describe(self) -> list[str]:
         """Report-ready lines."""
         lo, hi = self.ci
-        lines = [f"P_f = {self.p:.4g} ({self.method}, {self.calls} limit-state evaluations)"]
+        lines = []
+        if self.scenario:
+            lines.append(f"{self.scenario} / {self.controller}: failure when {self.fail}")
+        if self.conditioned:
+            held = ", ".join(f"{k} = {v:g}" for k, v in self.conditioned.items())
+            lines.append(f"conditional on {held}")
+        lines.append(f"P_f = {self.p:.4g} ({self.method}, {self.calls} limit-state evaluations)")
         if math.isfinite(lo):
             lines.append(f"95 % interval [{lo:.4g}, {hi:.4g}] ({self.ci_method})")
         else:
@@ -202,9 +293,12 @@ class FailureProbability:
                 f"{lv['probability']:.4g} ({how})"
             )
         for i, (b, u) in enumerate(zip(np.asarray(self.beta), np.asarray(self.design_points))):
-            big = np.argsort(-np.abs(u), kind="stable")[:3]
-            at = ", ".join(f"u[{j}] = {u[j]:+.3f}" for j in sorted(big))
-            lines.append(f"design point {i}: β = {b:.4f} ({at})")
+            lines.append(f"design point {i}: β = {b:.4f} ({self._largest(u)})")
+        fp = np.asarray(self.failure_point)
+        if fp.size and np.all(np.isfinite(fp)):
+            lines.append(
+                f"most probable failure found: |u| = {np.linalg.norm(fp):.4f} ({self._largest(fp)})"
+            )
         if math.isfinite(self.ess):
             lines.append(f"effective sample size {self.ess:.1f}")
         return lines
@@ -466,11 +560,15 @@ def subset_kernel(G, *, dim, n, p0=0.1, max_levels=20, proposal="mmh", VG=None):
 
         init["stuck_at"] = jnp.full((), jnp.nan, dtype)
         s = jax.lax.while_loop(cond, body, init)
-        return {
+        # the most probable failing sample of the last level (the one nearest the origin)
+        r2 = jnp.where(s["m"] <= 0, jnp.sum(s["u"] * s["u"], axis=1), jnp.inf)
+        out = {
             k: s[k]
             for k in ("level", "status", "threshold", "logp", "gamma", "acceptance", "calls",
                       "stuck_at")
         }  # fmt: skip
+        out["failure_point"] = s["u"][jnp.argmin(r2)]
+        return out
 
     return run
 
@@ -512,6 +610,7 @@ def subset_result(raw, *, dim, n, p0, max_levels, seed, proposal) -> FailureProb
         for i in range(levels)
     )  # fmt: skip
     return FailureProbability(
+        failure_point=np.asarray(raw["failure_point"], float),
         method="subset", p=p, ci=ci,
         ci_method="lognormal from the CoV (Au & Beck, levels uncorrelated) 95 %", cov=cov,
         calls=int(raw["calls"]), dim=dim, n=n, seed=seed, levels=lv,
@@ -633,7 +732,7 @@ def form(
     order = np.argsort(beta, kind="stable")
     kept = []
     for i in order:
-        if all(np.linalg.norm(u[i] - u[j]) > 1e-2 * max(1.0, beta[i]) for j in kept):
+        if all(np.linalg.norm(u[i] - u[j]) > DISTINCT * max(1.0, beta[i]) for j in kept):
             kept.append(i)
     if not kept:
         raise RuntimeError(
@@ -645,7 +744,7 @@ def form(
     return FailureProbability(
         method="form", p=p, ci=(float("nan"), float("nan")),
         ci_method="none: FORM is a first-order approximation, not a sample", cov=float("nan"),
-        calls=calls, dim=dim, n=0, seed=seed, beta=beta, design_points=dp,
+        calls=calls, dim=dim, n=0, seed=seed, beta=beta, design_points=dp, failure_point=dp[0],
         options={"starts": len(x0), "start_radius": start_radius, "max_iter": max_iter,
                  "tol": tol},
     )  # fmt: skip
@@ -707,6 +806,7 @@ def importance_result(raw, *, dim, n, seed, design_points, beta, form_calls, opt
         method="importance", p=p, ci=ci, ci_method="normal (CLT) on the weighted mean 95 %",
         cov=cov, calls=int(n + form_calls), dim=dim, n=n, seed=seed,
         beta=np.asarray(beta, float), design_points=np.asarray(design_points, float), ess=ess,
+        failure_point=np.asarray(design_points, float)[0],
         options={"failures": int(raw["failures"]), "form_calls": int(form_calls),
                  **(options or {})},
     )  # fmt: skip
@@ -741,7 +841,7 @@ def _batched(g):
 
 def failure_probability(
     g, *, dim, method="subset", n=1000, seed=0, p0=0.1, proposal="mmh", max_levels=20,
-    starts=16, start_radius=3.0, max_iter=100, batch=65536,
+    starts=16, start_radius=3.0, max_iter=100, batch=65536, _batched_pair=None,
 ):  # fmt: skip
     """P[g(u) ≤ 0] for u ~ N(0, I_dim), ``g(u) -> margin`` a JAX function of one vector (d,),
     by ``method`` ("subset", "mc", "form", "importance"; see the module docstring): n samples
@@ -773,7 +873,8 @@ def failure_probability(
             )
     if method == "subset":
         _chains(n, p0)
-    G, VG = _batched(g)
+    # a scenario's (G, VG) are its own vmapped rollouts (jaxsmc.analysis.failure)
+    G, VG = _batched(g) if _batched_pair is None else _batched_pair
     if method == "mc":
         return monte_carlo_probability(G, dim=dim, n=n, seed=seed, batch=min(batch, n))
     if method == "subset":
