@@ -58,6 +58,7 @@ EPILOG = """examples:
       --disp params.Ks1.low=0.7 --sensitivity 256 --worst-case 16
   jaxsmc tune lv-multi-fault --samples 32 --steps 20 --out runs/tune-lv
   jaxsmc montecarlo lv-multi-fault --gains runs/tune-lv/gains.json --samples 1024 --seed 7
+  jaxsmc reliability flexarm-regulation --set t_final=1 --fail 'iae[0] > 0.066' --out runs/rel
   jaxsmc bench --quick
 """
 
@@ -458,6 +459,104 @@ def _pair(text: str, what: str) -> tuple[float, float]:
     return lo, hi
 
 
+#: study.json of a `jaxsmc reliability` folder
+RELIABILITY_FORMAT = "jaxsmc-reliability/1"
+
+
+def cmd_reliability(args) -> int:
+    from jaxsmc.analysis.failure import failure_probability
+    from jaxsmc.analysis.reliability import FailureProbability
+    from jaxsmc.reporting.reliability_report import write_reliability_report
+    from jaxsmc.storage import folder_lock, read_json
+
+    # -- every argument is checked before the first rollout ----------------------------------
+    check_seed(args.seed, "--seed")
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        check_writable(out, "--out", folder=True)
+    tuned = _gains_file(args)
+    sc = _scenario(args.scenario, args.controller, _settings(args.set), tuned)
+    sampler = _dispersion(args, sc)
+    condition = {}
+    for item in args.condition or []:
+        key, sep, val = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--condition expects PATH=VALUE (e.g. fault.kind1=2), got {item!r}")
+        try:
+            condition[key.strip()] = float(val)
+        except ValueError:
+            raise ValueError(f"--condition {item!r}: the value must be a number") from None
+    options = {"p0": args.p0, "proposal": args.proposal, "max_levels": args.max_levels}
+    if args.method in ("form", "importance"):
+        options = {"starts": args.starts}
+    elif args.method == "mc":
+        options = {}
+    record = {
+        "format": RELIABILITY_FORMAT,
+        "scenario": sc.name,
+        "controller": sc.controller.name,
+        "fail": args.fail,
+        "method": args.method,
+        "samples": args.samples,
+        "seed": args.seed,
+        "condition": condition,
+        "options": options,
+        **_study_inputs(args),
+    }
+    done = None
+    if out is not None and (out / STUDY).exists():
+        have = read_json(out / STUDY, "study record")
+        if have.get("format") != RELIABILITY_FORMAT:
+            raise ValueError(f"{out} is not a jaxsmc reliability folder; use another --out")
+        diff = [f"{k} ({have.get(k)!r} there, {v!r} here)" for k, v in record.items()
+                if have.get(k) != v]  # fmt: skip
+        if diff:
+            raise ValueError(f"{out} holds a different study (differs in: {'; '.join(diff)}); "
+                             "use another --out")  # fmt: skip
+        if not args.resume:
+            raise ValueError(f"{out} already holds this study; pass --resume to continue it or "
+                             "choose another --out")  # fmt: skip
+        if (out / "result.json").exists():
+            done = FailureProbability.load(out / "result.json")
+    elif out is not None and out.exists() and any(p.name != ".lock" for p in out.iterdir()):
+        raise ValueError(f"{out} exists, is not empty and is not a jaxsmc results folder; "
+                         "use another --out")  # fmt: skip
+    with contextlib.ExitStack() as stack:
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(folder_lock(out))
+            write_atomic(out / STUDY, json.dumps(record, indent=2) + "\n")
+        if done is not None:
+            res = done
+            print(f"jaxsmc: note: {out} holds this study's finished result; reporting it")
+        else:
+            if not args.quiet:
+                print(
+                    f"plan: {args.method} on {sc.name} / {sc.controller.name}, {args.samples} "
+                    f"samples{' per level' if args.method == 'subset' else ''}, seed {args.seed}",
+                    file=sys.stderr,
+                )
+            try:
+                res = failure_probability(
+                    sc, fail=args.fail, sampler=sampler, condition=condition or None,
+                    method=args.method, n=args.samples, seed=args.seed, **options,
+                )  # fmt: skip
+            except RuntimeError as err:  # the estimator stopped: one line
+                print(f"jaxsmc: error: {err}", file=sys.stderr)
+                return 1
+        for line in res.describe():
+            print(line)
+        if out is not None:
+            if done is None:
+                res.save(out / "result.json")
+            report = write_reliability_report(
+                res, out, command="jaxsmc " + " ".join(map(shlex.quote, sys.argv[1:])),
+                replay=done is None,
+            )  # fmt: skip
+            print(f"report: {report}")
+    return 0
+
+
 def cmd_tune(args) -> int:
     # -- every argument is checked (by tune, before its first rollout) -------------------------
     check_seed(args.seed, "--seed")
@@ -777,6 +876,71 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--force", action="store_true", help="run past the size limits above")
     sp.add_argument("--quiet", action="store_true", help="no plan line and no progress bar")
     sp.set_defaults(fn=cmd_montecarlo)
+
+    sp = sub.add_parser(
+        "reliability",
+        help="the probability of failure of a scenario over its dispersion (rare events)",
+        description="Estimate P[failure] over the scenario's dispersion, its inputs mapped to "
+        "standard normals: subset simulation (default), brute-force Monte Carlo, FORM, or "
+        "importance sampling at FORM's design points. A diverged sample is a failure. Prints "
+        "P_f with its 95 % interval, its coefficient of variation and the rollouts used, and "
+        "the most probable failure point found by input name; --out DIR writes result.json, "
+        "report.md and figures (docs/robustness.md, 'Rare-event failure probability').",
+    )
+    common(sp)
+    gains_option(sp)
+    sp.add_argument(
+        "--fail",
+        metavar="'METRIC OP X'",
+        help="the failure: a metric against a threshold, e.g. 'peak[0] > 0.05' (OP one of > >= "
+        "< <=; METRIC a metric key, with [i] for one component; default: the scenario's "
+        "success criterion fails)",
+    )
+    sp.add_argument(
+        "--method", choices=("subset", "mc", "form", "importance"), default="subset",
+        help="the estimator (default subset)",
+    )  # fmt: skip
+    sp.add_argument(
+        "--samples", "--samples-per-level", dest="samples", type=_positive, default=1000,
+        metavar="N",
+        help="samples per level (subset), in all (mc, importance; FORM's are extra) (default "
+        "1000; subset: a multiple of 1/p0)",
+    )  # fmt: skip
+    sp.add_argument(
+        "--seed", type=_nonnegative, default=0, help="random seed in [0, 2**64) (default 0)"
+    )
+    sp.add_argument("--p0", type=float, default=0.1, help="subset: conditional level (0.1)")
+    sp.add_argument(
+        "--proposal", choices=("mmh", "gradient"), default="mmh",
+        help="subset: the chains' proposal (default mmh, component-wise modified Metropolis)",
+    )  # fmt: skip
+    sp.add_argument(
+        "--max-levels", type=_positive, default=20, help="subset: most levels (default 20)"
+    )
+    sp.add_argument(
+        "--starts", type=_nonnegative, default=4,
+        help="form/importance: random FORM starts besides the nominal (default 4)",
+    )  # fmt: skip
+    sp.add_argument(
+        "--condition", action="append", metavar="PATH=VALUE",
+        help="hold a discrete input at one of its choices, e.g. fault.kind1=2 (repeatable; "
+        "needed by form and importance for every discrete input; the probability is then "
+        "conditional on them; default none)",
+    )  # fmt: skip
+    sp.add_argument("--dispersion", metavar="TOML", help="dispersion overrides (default none)")
+    sp.add_argument(
+        "--disp", action="append", metavar="PATH.FIELD=VALUE",
+        help=f"override one dispersion entry (repeatable; {DISP_FIELDS}; default none)",
+    )  # fmt: skip
+    sp.add_argument("--out", metavar="DIR", help="write result.json, report.md, figures here")
+    sp.add_argument(
+        "--resume", action="store_true",
+        help="the same study in --out: report its finished result, or run it again when it did "
+        "not finish (an estimate is one program: it restarts, the same seed gives the same "
+        "result)",
+    )  # fmt: skip
+    sp.add_argument("--quiet", action="store_true", help="no plan line")
+    sp.set_defaults(fn=cmd_reliability)
 
     sp = sub.add_parser(
         "tune",

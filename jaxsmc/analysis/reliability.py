@@ -524,7 +524,17 @@ def subset_kernel(G, *, dim, n, p0=0.1, max_levels=20, proposal="mmh", VG=None):
             order = jnp.argsort(s["m"])
             ms = s["m"][order]
             b = 0.5 * (ms[nc - 1] + ms[nc])
-            b = jnp.where(ms[nc - 1] == ms[nc], ms[nc - 1], b)
+            # A tie at the p0-quantile: a few repeated chain states (a rejected move repeats
+            # its state) keep the tied value as the threshold; a plateau (a margin many samples
+            # share exactly, e.g. a peak set by the initial state: P(m ≤ tie) ≥ 2 p0) would stick
+            # there, so the threshold drops to the largest margin below it (P_i < p0 then; none
+            # below: the level is stuck).
+            tie = ms[nc - 1] == ms[nc]
+            lower = s["m"] < ms[nc - 1]
+            plateau = tie & (jnp.sum(s["m"] <= ms[nc - 1]) >= 2 * nc)
+            below = jnp.max(jnp.where(lower, s["m"], -jnp.inf))
+            b = jnp.where(tie, ms[nc - 1], b)
+            b = jnp.where(plateau & jnp.any(lower), below, b)
             last = b <= 0
             b_used = jnp.where(last, jnp.zeros((), dtype), b)
             ind = s["m"] <= b_used
@@ -536,7 +546,14 @@ def subset_kernel(G, *, dim, n, p0=0.1, max_levels=20, proposal="mmh", VG=None):
             stop = last | stuck | out_of_levels
             status = jnp.where(last, _OK, jnp.where(stuck, _STUCK, _MAX_LEVELS))
             kc, key = jax.random.split(s["key"])
-            seeds = jnp.sort(order[:nc])  # the seed set in index order: chain j, its stream
+            # the nc smallest, in index order (chain j, its stream); fewer than nc below (a
+            # threshold under a plateau): nc seeds drawn among them with replacement (their
+            # chains part at the first move)
+            count = jnp.sum(ind)
+            again = jax.random.choice(
+                jax.random.fold_in(kc, 1), n, (nc,), p=ind / jnp.maximum(count, 1)
+            )
+            seeds = jnp.sort(jnp.where(count >= nc, order[:nc], again))
             adv = ~stop
 
             def advance(_):
@@ -717,9 +734,9 @@ def form(
     else:
         x0 = jnp.asarray(starts, dtype)
     g_origin, _ = _jitted(VG)(jnp.zeros((1, dim), dtype))
-    if not np.isfinite(np.asarray(g_origin)).all():
+    if np.isnan(np.asarray(g_origin)).any() or float(g_origin[0]) == np.inf:
         raise ValueError("FORM: the limit state is not finite at the origin u = 0")
-    if float(g_origin[0]) <= 0:
+    if float(g_origin[0]) <= 0:  # −∞ too: a diverged closed loop
         raise ValueError(
             f"FORM: the origin u = 0 fails already (g(0) = {float(g_origin[0]):.4g}): "
             "the failure probability is not small; use method='mc'"
@@ -841,14 +858,16 @@ def _batched(g):
 
 def failure_probability(
     g, *, dim, method="subset", n=1000, seed=0, p0=0.1, proposal="mmh", max_levels=20,
-    starts=16, start_radius=3.0, max_iter=100, batch=65536, _batched_pair=None,
+    starts=16, start_radius=3.0, max_iter=100, tol=None, batch=65536, _batched_pair=None,
 ):  # fmt: skip
     """P[g(u) ≤ 0] for u ~ N(0, I_dim), ``g(u) -> margin`` a JAX function of one vector (d,),
     by ``method`` ("subset", "mc", "form", "importance"; see the module docstring): n samples
     (per level for subset simulation, in all for mc and importance sampling), ``seed``,
     subset simulation's ``p0``, ``proposal`` ("mmh" or "gradient") and ``max_levels``, FORM's
     ``starts`` (random starts besides the origin, or an array (S, d)), ``start_radius`` and
-    ``max_iter``; ``batch``: Monte Carlo's batch size. Returns a ``FailureProbability``."""
+    ``max_iter`` and ``tol`` (the relative step and margin at which an iteration has converged;
+    None: max(1e-6, 1e3·eps)); ``batch``: Monte Carlo's batch size. Returns a
+    ``FailureProbability``."""
     if not callable(g):
         raise ValueError(f"g must be a function of one standard-normal vector, got {g!r}")
     dim = _check_int("dim", dim, 1)
@@ -861,6 +880,8 @@ def failure_probability(
         raise ValueError(f"proposal must be one of {', '.join(PROPOSALS)}, got {proposal!r}")
     max_levels = _check_int("max_levels", max_levels, 2)
     max_iter = _check_int("max_iter", max_iter, 1)
+    if tol is not None:
+        tol = _check_float("tol", tol, 0.0, 1.0)
     batch = _check_int("batch", batch, 1)
     start_radius = _check_float("start_radius", start_radius, 0.0, math.inf, hi_open=True)
     if isinstance(starts, (int, np.integer)) and not isinstance(starts, bool):
@@ -881,7 +902,7 @@ def failure_probability(
         return subset_simulation(G, dim=dim, n=n, seed=seed, p0=p0, max_levels=max_levels,
                                  proposal=proposal, VG=VG)  # fmt: skip
     design = form(VG, dim=dim, seed=seed, starts=starts, start_radius=start_radius,
-                  max_iter=max_iter)  # fmt: skip
+                  max_iter=max_iter, tol=tol)  # fmt: skip
     if method == "form":
         return design
     return importance_sampling(G, dim=dim, n=n, seed=seed, design=design)
