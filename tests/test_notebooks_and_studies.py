@@ -324,3 +324,19 @@ def test_rlv_reentry_study_smoke(tmp_path):
     assert "The paper's claims against the measurement" in report
     for png in tmp_path.glob("*.png"):
         assert png.stat().st_size > 10_000
+
+
+def test_rare_events_study_smoke(tmp_path):
+    _study("rare_events.py", tmp_path)
+    res = json.loads((tmp_path / "results.json").read_text())
+    brute = res["arm"]["mc"]
+    assert brute["n"] == 20_000 and brute["method"] == "mc"
+    for name in ("subset", "importance"):
+        assert res["arm"][name]["calls"] < 0.1 * brute["n"] and res["arm"][name]["p"] > 0
+    lv = res["lv"]["subset"]
+    assert (
+        lv["scenario"] == "lv-multi-fault" and lv["calls"] >= 100 and "fault.kind1" in lv["inputs"]
+    )
+    assert "| arm | subset |" in (tmp_path / "report.md").read_text()
+    for f in ("arm/report.md", "arm/levels.png", "lv/report.md", "lv/failure_trajectory.png"):
+        assert (tmp_path / f).stat().st_size > 100
