@@ -29,8 +29,9 @@ import jaxsmc as js  # noqa: E402
 from jaxsmc.reporting.reliability_report import write_reliability_report  # noqa: E402
 
 T_ARM = 0.0675  # rad·s: IAE of θ11 over 1 s
-T_LV = 0.08  # rad: peak roll attitude error over the 60 s flight (≈ 1e-5 by a pilot run)
-FULL = dict(n_brute=1_000_000, n_arm=1000, n_lv=2000, t_lv=T_LV)
+#: rad: peak roll attitude error over the 60 s flight (pilot runs: 1.2e-4 at 0.08, 5e-8 at 0.13)
+T_LV = 0.10
+FULL = dict(n_brute=1_000_000, n_arm=1000, n_lv=3000, t_lv=T_LV)
 #: Smoke sizes check the path, not the accuracy: at 100 samples a level subset simulation has 10
 #: chains and reads the arm's 1e-4 as ~5e-6 (biased low), and stalls on the launch vehicle's
 #: 1e-5, so the smoke's launch-vehicle threshold is one of ~1e-2.
