@@ -68,6 +68,8 @@ def test_margin_is_positive_exactly_where_success_holds(system):
     np.testing.assert_array_equal(m > 0, ok)
 
 
-def test_every_registered_scenario_has_a_margin():
-    missing = [n for n in js.scenarios.names() if js.scenarios.get(n).margin is None]
+def test_every_built_in_scenario_has_a_margin():
+    from jaxsmc.scenarios import BUILT_IN
+
+    missing = [n for n in BUILT_IN if js.scenarios.get(n).margin is None]
     assert missing == []

@@ -98,6 +98,17 @@ def _expected_quickstart() -> str:
     return f"mean IAE over the {ok.sum()} of 16 samples that did not diverge: {mean:.4g} rad·s"
 
 
+def _expected_rare_events() -> str:
+    """The rare-events notebook's brute-force line on the arm at smoke size, recomputed here."""
+    import jaxsmc as js
+
+    sc = js.scenarios.get("flexarm-regulation", t_final=1.0)
+    r = js.failure_probability(sc, fail="iae[0] > 0.0675", method="mc", n=20_000, seed=11)
+    return (
+        f"mc      P_f = {r.p:.3g}, 95 % interval [{r.ci[0]:.3g}, {r.ci[1]:.3g}], {r.calls} rollouts"
+    )
+
+
 def _expected_bring_your_own_plant() -> str:
     """The super-twisting law's nominal IAE and settling time in the bring-your-own-plant
     notebook, recomputed from the notebook's own definitions (run here as a module, less the
@@ -142,6 +153,7 @@ def test_notebook_executes(name, tmp_path):
         "tuning.py": _expected_tuning,
         "quickstart.py": _expected_quickstart,
         "bring_your_own_plant.py": _expected_bring_your_own_plant,
+        "rare_events.py": _expected_rare_events,
     }
     assert name in expected, f"add a printed-number check for notebook {name}"
     assert expected[name]() in _printed(nb)

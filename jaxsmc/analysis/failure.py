@@ -47,14 +47,12 @@ from jaxsmc import scenarios as registry
 from jaxsmc.analysis import reliability
 from jaxsmc.analysis.montecarlo import prepare
 from jaxsmc.analysis.objectives import objective
-from jaxsmc.sim.batch import sample
 from jaxsmc.sim.dispersion import Dispersion, as_sampler
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.limit_state import limit_state
-from jaxsmc.sim.rollout import simulate
 from jaxsmc.sim.scenario import Scenario
 
-__all__ = ["failure_probability", "FailSpec", "fail_spec", "scenario_margin", "replay_point"]
+__all__ = ["failure_probability", "FailSpec", "fail_spec", "scenario_margin"]
 
 _FAIL = re.compile(r"^\s*(\w+(?:\[\d+\])?)\s*(>=|<=|>|<|≥|≤)\s*([-+]?[0-9.]+(?:[eE][-+]?\d+)?)\s*$")
 _OPS = {"≥": ">=", "≤": "<="}
@@ -155,14 +153,6 @@ def scenario_margin(sc: Scenario, disp: Dispersion, spec: FailSpec, seed: int):
         return jnp.where(fail_step >= 0, -jnp.inf, m)
 
     return jax.vmap(g), jax.vmap(jax.value_and_grad(g)), g
-
-
-def replay_point(sc: Scenario, disp: Dispersion, seed: int, z, log_every: int | None = 1):
-    """The logged closed loop at standard normals ``z`` (d,): the scenario of that point,
-    simulated (a program of its own: its metrics equal the estimator's to rounding)."""
-    x = disp.values(disp.from_normal(jnp.asarray(z, jnp.result_type(float))))
-    s, _ = sample(sc, disp, seed_key(seed), 0, x)
-    return simulate(s, log_every=log_every)
 
 
 def failure_probability(

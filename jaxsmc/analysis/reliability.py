@@ -60,7 +60,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import log_ndtr
 
+from jaxsmc.sim.batch import sample
 from jaxsmc.sim.keys import check_seed, seed_key
+from jaxsmc.sim.rollout import simulate
 from jaxsmc.stats import clopper_pearson_interval
 from jaxsmc.storage import write_atomic
 
@@ -77,6 +79,7 @@ __all__ = [
     "importance_sampling",
     "importance_kernel",
     "importance_result",
+    "replay_point",
 ]
 
 #: The estimators of ``failure_probability``.
@@ -250,8 +253,6 @@ class FailureProbability:
                 "replay needs the scenario this result was computed on: only a result "
                 "failure_probability returned in this process has it (a loaded one does not)"
             )
-        from jaxsmc.analysis.failure import replay_point
-
         if which == "failure":
             u = np.asarray(self.failure_point)
         elif isinstance(which, (int, np.integer)) and 0 <= which < len(self.beta):
@@ -302,6 +303,15 @@ class FailureProbability:
         if math.isfinite(self.ess):
             lines.append(f"effective sample size {self.ess:.1f}")
         return lines
+
+
+def replay_point(sc, disp, seed: int, z, log_every: int | None = 1):
+    """The logged closed loop of ``sc`` at standard normals ``z`` (d,) of the Dispersion ``disp``
+    (the scenario of that point, simulated: a program of its own, whose metrics equal the
+    estimator's to rounding)."""
+    x = disp.values(disp.from_normal(jnp.asarray(z, jnp.result_type(float))))
+    s, _ = sample(sc, disp, seed_key(seed), 0, x)
+    return simulate(s, log_every=log_every)
 
 
 # -- input checks ---------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmc.reporting.plotting import new_figure, save
+from jaxsmc.sim.rollout import simulate
 from jaxsmc.storage import write_atomic
 
 __all__ = ["write_reliability_report", "plot_levels", "plot_failure_trajectory"]
@@ -103,8 +104,6 @@ def write_reliability_report(res, out, *, command: str = "", replay: bool = True
             "",
         ]
         if replay and res.source is not None:
-            from jaxsmc.sim.rollout import simulate
-
             failure = res.replay("failure")
             nominal = simulate(res.source[0])
             plot_failure_trajectory(
