@@ -306,10 +306,10 @@ fig.tight_layout()
 
 # %% [markdown]
 # ## 5. Monte Carlo on the registered name (guide §5)
-# `js.monte_carlo(NAME, ...)` draws from the registered dispersion.
+# `js.monte_carlo(js.scenarios.get(NAME), ...)` draws from the registered dispersion.
 
 # %%
-mc = js.monte_carlo(NAME, n=N_SAMPLES, seed=0, progress=False)
+mc = js.monte_carlo(js.scenarios.get(NAME), n=N_SAMPLES, seed=0, progress=False)
 s = mc.summary()
 print(f"sta success {s['success']['rate']:.3f} {np.round(s['success']['wilson95'], 3)} of {mc.n}")
 for row in DISPERSION.table():
@@ -321,7 +321,7 @@ for row in DISPERSION.table():
 # why? Both cancel the same disturbance; they differ in how hard they push towards s = 0.
 
 # %%
-cmp = js.compare(NAME, n=N_SAMPLES, seed=0, progress=False)
+cmp = js.compare(js.scenarios.get(NAME), n=N_SAMPLES, seed=0, progress=False)
 print(cmp.table("iae"))
 smc_tr = js.simulate(sc.replace(controller="smc"), log_every=10)
 fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 3.8))

@@ -179,7 +179,7 @@ def test_every_tool_runs_on_the_registered_name(pendulum, tmp_path):
     tr = js.simulate(js.scenarios.get(NAME), log_every=1)
     s = np.abs(tr.s[:, 0])
     assert s[tr.t >= 1.0].max() < 0.05 and abs(tr.e[-1, 0]) < 0.01  # reached, then slides
-    mc = js.monte_carlo(NAME, n=8, seed=0, progress=False)
+    mc = js.monte_carlo(js.scenarios.get(NAME), n=8, seed=0, progress=False)
     assert not mc.failed.any() and mc.inputs["params.m"].shape == (8,)
     out = tmp_path / "tr.json"
     r = subprocess.run(
