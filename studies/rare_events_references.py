@@ -103,7 +103,9 @@ def _ot_model(ot, case, counter):
     return ot.ThresholdEvent(ot.CompositeRandomVector(model, X), ot.LessOrEqual(), 0.0)
 
 
-def _ot_subset(case, n, repeats):
+def _ot_repeats(case, repeats, estimate):
+    """``estimate(ot, event) -> (result, design points)`` over seeds 0..repeats−1, timed, its
+    limit-state calls counted: the summary of the estimates."""
     import openturns as ot
 
     ps, covs, calls, walls = [], [], [], []
@@ -112,29 +114,33 @@ def _ot_subset(case, n, repeats):
         counter = [0]
         event = _ot_model(ot, case, counter)
         t0 = time.perf_counter()
+        res, points = estimate(ot, event)
+        walls.append(time.perf_counter() - t0)
+        ps.append(res.getProbabilityEstimate())
+        covs.append(res.getCoefficientOfVariation())
+        calls.append(counter[0])
+    out = _summary(ps, covs, calls, walls, case["truth"])
+    if points is not None:
+        out["design_points"] = points
+    return out
+
+
+def _ot_subset(case, n, repeats):
+    def estimate(ot, event):
         algo = ot.SubsetSampling(event)
         algo.setConditionalProbability(0.1)
         algo.setMaximumOuterSampling(1)
         algo.setBlockSize(n)
         algo.run()
-        res = algo.getResult()
-        walls.append(time.perf_counter() - t0)
-        ps.append(res.getProbabilityEstimate())
-        covs.append(res.getCoefficientOfVariation())
-        calls.append(counter[0])
-    return _summary(ps, covs, calls, walls, case["truth"])
+        return algo.getResult(), None
+
+    return _ot_repeats(case, repeats, estimate)
 
 
 def _ot_importance(case, n, repeats):
-    import openturns as ot
-
-    ps, covs, calls, walls = [], [], [], []
     dim = case["dim"]
-    for r in range(repeats):
-        ot.RandomGenerator.SetSeed(r)
-        counter = [0]
-        event = _ot_model(ot, case, counter)
-        t0 = time.perf_counter()
+
+    def estimate(ot, event):
         solver = ot.AbdoRackwitz()
         solver.setMaximumIterationNumber(100)
         solver.setStartingPoint(ot.Point(dim, 0.1))  # the four-branch g has no gradient at 0
@@ -156,14 +162,9 @@ def _ot_importance(case, n, repeats):
         algo.setBlockSize(n)
         algo.setMaximumCoefficientOfVariation(-1.0)
         algo.run()
-        res = algo.getResult()
-        walls.append(time.perf_counter() - t0)
-        ps.append(res.getProbabilityEstimate())
-        covs.append(res.getCoefficientOfVariation())
-        calls.append(counter[0])
-    out = _summary(ps, covs, calls, walls, case["truth"])
-    out["design_points"] = len(points)
-    return out
+        return algo.getResult(), len(points)
+
+    return _ot_repeats(case, repeats, estimate)
 
 
 def references(cases=None, n=1000, repeats=20, starts=16) -> dict:
