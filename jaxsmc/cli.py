@@ -45,7 +45,14 @@ from jaxsmc.sim.dispersion import apply_overrides, load_overrides
 from jaxsmc.sim.keys import check_seed, seed_key
 from jaxsmc.sim.rollout import check_log_every, log_interval
 from jaxsmc.storage import WRITING, check_writable, write_atomic
-from jaxsmc.study import LIMIT_DISK_BYTES, LIMIT_SAMPLE_STEPS, STUDY, human, run_study
+from jaxsmc.study import (
+    LIMIT_DISK_BYTES,
+    LIMIT_SAMPLE_STEPS,
+    STUDY,
+    _check_study_folder,
+    human,
+    run_study,
+)
 from jaxsmc.version import __version__
 
 EPILOG = """examples:
@@ -467,7 +474,7 @@ def cmd_reliability(args) -> int:
     from jaxsmc.analysis.failure import failure_probability
     from jaxsmc.analysis.reliability import FailureProbability
     from jaxsmc.reporting.reliability_report import write_reliability_report
-    from jaxsmc.storage import folder_lock, read_json
+    from jaxsmc.storage import folder_lock
 
     # -- every argument is checked before the first rollout ----------------------------------
     check_seed(args.seed, "--seed")
@@ -504,23 +511,10 @@ def cmd_reliability(args) -> int:
         **_study_inputs(args),
     }
     done = None
-    if out is not None and (out / STUDY).exists():
-        have = read_json(out / STUDY, "study record")
-        if have.get("format") != RELIABILITY_FORMAT:
-            raise ValueError(f"{out} is not a jaxsmc reliability folder; use another --out")
-        diff = [f"{k} ({have.get(k)!r} there, {v!r} here)" for k, v in record.items()
-                if have.get(k) != v]  # fmt: skip
-        if diff:
-            raise ValueError(f"{out} holds a different study (differs in: {'; '.join(diff)}); "
-                             "use another --out")  # fmt: skip
-        if not args.resume:
-            raise ValueError(f"{out} already holds this study; pass --resume to continue it or "
-                             "choose another --out")  # fmt: skip
+    if out is not None:
+        _check_study_folder(out, record, args.resume, FLAGS, fmt=RELIABILITY_FORMAT)
         if (out / "result.json").exists():
             done = FailureProbability.load(out / "result.json")
-    elif out is not None and out.exists() and any(p.name != ".lock" for p in out.iterdir()):
-        raise ValueError(f"{out} exists, is not empty and is not a jaxsmc results folder; "
-                         "use another --out")  # fmt: skip
     with contextlib.ExitStack() as stack:
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)

@@ -372,14 +372,18 @@ def _record(scenario: str, names, n, seed, chunk_size, extra: dict) -> dict:
     }
 
 
-def _check_study_folder(out: Path, record: dict, resume: bool, names_of: dict) -> None:
-    """Refuse a foreign folder, a different study, or this study without ``resume``."""
+def _check_study_folder(
+    out: Path, record: dict, resume: bool, names_of: dict, fmt: str = STUDY_FORMAT
+) -> None:
+    """Refuse a foreign folder, a different study, or this study without ``resume``; ``fmt``:
+    the study record's format (a Monte-Carlo study's, or another kind's such as a reliability
+    estimate's)."""
     check_writable(out, names_of["out"], folder=True)
     other = f"use another {names_of['out']}"
     marker = out / STUDY
     if marker.exists():
         have = read_json(marker, "study record")
-        if have.get("format") != STUDY_FORMAT:
+        if have.get("format") != fmt:
             raise ResultsFolderError(f"{out} is not a jaxsmc study folder; {other}")
         diff = [
             f"{k} ({have.get(k)!r} there, {record[k]!r} here)"
